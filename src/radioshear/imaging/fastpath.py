@@ -1,0 +1,155 @@
+r"""The fast image path: exact dirty images by PSF convolution, exact noise by tiling.
+
+Noiseless part
+--------------
+For visibilities predicted from a pixel image M (each pixel a delta at its centre) and
+imaged without the w-term,
+
+.. math::
+    D(x) = \frac{1}{Σw} \mathrm{Re} Σ_i w_i \sum_y M(y) e^{2πi k_i·(x - y)}
+         = \sum_y M(y) P(x - y),
+
+where P is the PSF.  The lags ``x - y`` of an N×N image span ``[-(N-1), N-1]``², so the PSF
+evaluated on a 2N×2N grid and one zero-padded 2N FFT convolution give D *exactly* (to the
+gridder's ε), for the cost of two real FFTs instead of degridding and gridding every
+visibility (:class:`PSFConvolver`).
+
+Noise
+-----
+The dirty-image noise ``n(x) = Re Σ_i w_i ε_i e^{2πi k_i·x} / Σw`` is a stationary Gaussian
+field with covariance ``C(Δ) = Σ_i w_i² σ_i² cos(2π k_i·Δ) / (Σw)²`` -- the PSF made with
+weights ``w²σ²`` -- whose spectrum is a set of discrete uv points.  Circulant embedding of
+C on a periodic grid gives negative eigenvalues, so radioshear does not approximate it:
+:class:`NoiseTiler` images *actual* visibility noise onto one large L×L image with ducc0
+(an exact realisation of the field, because every L×L sub-window of the sky plane is
+sampled at the same pixel lags) and cuts many N×N tiles from it.  Each tile is exactly
+distributed as the visibility path's noise image; tiles from one large image are jointly
+Gaussian with cross-covariance ``C(Δ)`` at lags of at least the tile pitch, which
+:func:`tile_correlation` reports (for the reference array and R = -0.5 it is below 1 % of
+C(0) beyond 20 pixels, see ``docs/simulator.md``).  Large images for different fields use
+different visibility noise, so fields are exactly independent.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.fft
+
+from .dirty import grid_image
+
+__all__ = ["PSFConvolver", "NoiseTiler", "tile_correlation"]
+
+
+class PSFConvolver:
+    """Exact dirty images of pixel models from a PSF on a 2N×2N grid.
+
+    Parameters
+    ----------
+    psf2 : ndarray, shape (2N, 2N), float64
+        PSF with its peak (lag 0) at pixel ``[N, N]``.
+    """
+
+    def __init__(self, psf2: np.ndarray):
+        psf2 = np.asarray(psf2, float)
+        if psf2.ndim != 2 or psf2.shape[0] != psf2.shape[1] or psf2.shape[0] % 4:
+            raise ValueError(f"psf2 must be (2N, 2N) with N even, got {psf2.shape}")
+        self.n = psf2.shape[0] // 2
+        self._psf_ft = scipy.fft.rfft2(scipy.fft.ifftshift(psf2), workers=1)
+
+    def __call__(self, model: np.ndarray) -> np.ndarray:
+        """Dirty image (Jy/beam) of ``model`` (Jy/pixel, shape (N, N) or (batch, N, N))."""
+        model = np.asarray(model, float)
+        n = self.n
+        if model.shape[-2:] != (n, n):
+            raise ValueError(f"model must be (..., {n}, {n}), got {model.shape}")
+        ft = scipy.fft.rfft2(model, s=(2 * n, 2 * n), workers=1)
+        out = scipy.fft.irfft2(ft * self._psf_ft, s=(2 * n, 2 * n), workers=1)
+        # output pixel x needs lag x - y; lag 0 sits at index 0 after ifftshift, and the
+        # model's pixel y = 0 is at index 0, so the image occupies [0:n, 0:n]
+        return np.ascontiguousarray(out[..., :n, :n])
+
+
+class NoiseTiler:
+    """Exact dirty-noise tiles for one pointing, cut from large noise images.
+
+    Parameters
+    ----------
+    uvw_m, freq_hz, weights, sigma
+        The pointing's uv coverage, its imaging weights ``(nrow, nchan)`` and the noise σ
+        on Re and Im, ``(nrow,)`` or ``(nrow, nchan)``.
+    tile : int
+        Tile side N.
+    pixel_scale_rad, epsilon : float
+    big : int
+        Side L of each large noise image (a multiple of ``pitch``).
+    gap : int
+        Pixels left between tiles; the pitch is ``tile + gap``.
+    """
+
+    def __init__(self, uvw_m, freq_hz, weights, sigma, *, tile, pixel_scale_rad,
+                 epsilon=1e-5, big=1024, gap=0, nthreads=1):
+        from .weighting import per_visibility
+
+        self.uvw_m, self.freq_hz, self.weights = uvw_m, np.asarray(freq_hz, float), weights
+        self.sigma = per_visibility(sigma, weights.shape)
+        self.tile, self.gap = int(tile), int(gap)
+        self.pitch = self.tile + self.gap
+        self.per_side = big // self.pitch
+        if self.per_side < 1:
+            raise ValueError(f"big = {big} must be at least tile + gap = {self.pitch}")
+        self.big = big + (big % 2)
+        self.pixel_scale_rad, self.epsilon, self.nthreads = pixel_scale_rad, epsilon, nthreads
+        self.wsum = float(weights.sum())
+
+    @property
+    def tiles_per_image(self) -> int:
+        return self.per_side**2
+
+    def noise_image(self, rng: np.random.Generator) -> np.ndarray:
+        """One exact L×L dirty noise image (Jy/beam) from fresh visibility noise."""
+        shape = self.weights.shape
+        eps = self.sigma * (rng.standard_normal(shape) + 1j * rng.standard_normal(shape))
+        img = grid_image(eps, self.uvw_m, self.freq_hz, self.weights, npix=self.big,
+                         pixel_scale_rad=self.pixel_scale_rad, epsilon=self.epsilon,
+                         nthreads=self.nthreads)
+        return img / self.wsum
+
+    def tiles(self, rng: np.random.Generator, count: int) -> np.ndarray:
+        """``count`` noise tiles, shape (count, N, N), from as many large images as needed."""
+        out = np.empty((count, self.tile, self.tile))
+        k = 0
+        while k < count:
+            big = self.noise_image(rng)
+            for j in range(self.per_side):
+                for i in range(self.per_side):
+                    if k == count:
+                        break
+                    y0, x0 = j * self.pitch, i * self.pitch
+                    out[k] = big[y0:y0 + self.tile, x0:x0 + self.tile]
+                    k += 1
+        return out
+
+
+def tile_correlation(noise_psf: np.ndarray, tile: int, pitch: int) -> float:
+    """Largest |correlation| between any pixel of one tile and any pixel of its neighbour.
+
+    Parameters
+    ----------
+    noise_psf : ndarray, shape (M, M), M >= 2 * (tile + pitch)
+        The noise covariance ``C(Δ)`` up to a factor (the PSF made with weights w²σ²),
+        lag 0 at ``[M//2, M//2]``.
+    tile, pitch : int
+
+    Returns
+    -------
+    float
+        ``max |C(Δ)| / C(0)`` over the lags between pixels of two tiles side by side
+        (``Δx ∈ [pitch-tile+1, pitch+tile-1]``, any Δy in ``[-(tile-1), tile-1]``) or
+        diagonal; a bound on how far tiles from one large image are from independent.
+    """
+    c = noise_psf / noise_psf[noise_psf.shape[0] // 2, noise_psf.shape[1] // 2]
+    m = c.shape[0] // 2
+    lo, hi = pitch - tile + 1, pitch + tile - 1
+    side = np.abs(c[m - tile + 1:m + tile, m + lo:m + hi + 1]).max()
+    diag = np.abs(c[m + lo:m + hi + 1, m + lo:m + hi + 1]).max()
+    return float(max(side, diag))
