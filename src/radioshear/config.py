@@ -31,6 +31,8 @@ __all__ = ["PopulationConfig", "TelescopeConfig", "ImagingConfig", "SimulationCo
            "load_config"]
 
 SIZE_PRESETS = ("reference", "radiolensfit")
+#: Lowest elevation a pointing may reach during its track (SKA-Mid dishes: 15° limit).
+MIN_ELEVATION_DEG = 15.0
 WEIGHTINGS = ("briggs", "natural", "uniform")
 
 
@@ -241,6 +243,26 @@ class SimulationConfig:
     population: PopulationConfig = dataclasses.field(default_factory=PopulationConfig)
     telescope: TelescopeConfig = dataclasses.field(default_factory=TelescopeConfig)
     imaging: ImagingConfig = dataclasses.field(default_factory=ImagingConfig)
+
+    def __post_init__(self):
+        # every pointing must stay above the horizon for the whole track
+        import numpy as np
+
+        p, t = self.population, self.telescope
+        lat = K.SKA_MID_LAT_DEG * K.DEG_TO_RAD
+        dec = np.linspace(p.dec_min_deg, p.dec_max_deg, 91) * K.DEG_TO_RAD
+        ha = np.radians(15.0 * np.array([t.hour_angle_start_h,
+                                         t.hour_angle_start_h + t.duration_h, 0.0]))
+        sin_el = (np.sin(lat) * np.sin(dec)[:, None]
+                  + np.cos(lat) * np.cos(dec)[:, None] * np.cos(ha)[None, :])
+        low = np.degrees(np.arcsin(sin_el.min(axis=1)))
+        if low.min() < MIN_ELEVATION_DEG:
+            bad = np.degrees(dec[np.argmin(low)])
+            raise ConfigError("population.dec_min_deg/dec_max_deg",
+                              (p.dec_min_deg, p.dec_max_deg),
+                              f"declinations above {MIN_ELEVATION_DEG}° elevation for the "
+                              f"whole track at latitude {K.SKA_MID_LAT_DEG}° (δ = {bad:.1f}° "
+                              f"reaches {low.min():.1f}°)")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

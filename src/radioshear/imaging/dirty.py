@@ -60,4 +60,4 @@ def noise_rms(weights, sigma) -> float:
     noise at a pixel is ``Re Σ w ε e^{iφ} / Σ w`` with ``Var Re(ε e^{iφ}) = σ²``.
     """
     s2 = per_visibility(sigma, weights.shape) ** 2
-    return float(np.sqrt(np.sum(weights**2 * s2)) / weights.sum())
+    return float(np.sqrt(np.einsum("rc,rc,rc->", weights, weights, s2)) / weights.sum())

@@ -35,7 +35,6 @@ from __future__ import annotations
 import numpy as np
 import scipy.fft
 
-from .dirty import grid_image
 
 __all__ = ["PSFConvolver", "NoiseTiler", "tile_correlation"]
 
@@ -87,32 +86,48 @@ class NoiseTiler:
     """
 
     def __init__(self, uvw_m, freq_hz, weights, sigma, *, tile, pixel_scale_rad,
-                 epsilon=1e-5, big=1024, gap=0, nthreads=1):
+                 epsilon=1e-5, big=3072, gap=32, nthreads=1):
+        import ducc0.nufft
+
+        from ..constants import SPEED_OF_LIGHT
         from .weighting import per_visibility
 
-        self.uvw_m, self.freq_hz, self.weights = uvw_m, np.asarray(freq_hz, float), weights
-        self.sigma = per_visibility(sigma, weights.shape)
+        freq_hz = np.asarray(freq_hz, float)
         self.tile, self.gap = int(tile), int(gap)
         self.pitch = self.tile + self.gap
         self.per_side = big // self.pitch
         if self.per_side < 1:
             raise ValueError(f"big = {big} must be at least tile + gap = {self.pitch}")
         self.big = big + (big % 2)
-        self.pixel_scale_rad, self.epsilon, self.nthreads = pixel_scale_rad, epsilon, nthreads
-        self.wsum = float(weights.sum())
+        wsum = float(weights.sum())
+        # single precision is ample for noise (ε = 1e-5 of its RMS); amplitudes w σ / Σw
+        self._amp = (np.asarray(weights) * per_visibility(sigma, weights.shape) / wsum) \
+            .astype(np.float32).reshape(-1)
+        scale = 2.0 * np.pi * pixel_scale_rad * freq_hz / SPEED_OF_LIGHT
+        coord = np.empty((uvw_m.shape[0], len(freq_hz), 2), np.float32)
+        coord[..., 0] = uvw_m[:, 1:2] * scale
+        coord[..., 1] = uvw_m[:, 0:1] * -scale
+        self._plan = ducc0.nufft.plan(nu2u=True, coord=coord.reshape(-1, 2),
+                                      grid_shape=(self.big, self.big), epsilon=epsilon,
+                                      nthreads=nthreads)
 
     @property
     def tiles_per_image(self) -> int:
         return self.per_side**2
 
     def noise_image(self, rng: np.random.Generator) -> np.ndarray:
-        """One exact L×L dirty noise image (Jy/beam) from fresh visibility noise."""
-        shape = self.weights.shape
-        eps = self.sigma * (rng.standard_normal(shape) + 1j * rng.standard_normal(shape))
-        img = grid_image(eps, self.uvw_m, self.freq_hz, self.weights, npix=self.big,
-                         pixel_scale_rad=self.pixel_scale_rad, epsilon=self.epsilon,
-                         nthreads=self.nthreads)
-        return img / self.wsum
+        """One exact L×L dirty noise image (Jy/beam) from fresh visibility noise.
+
+        The noise is drawn as ``N(0,1)[nvis] + i N(0,1)[nvis]`` (float32, real block first)
+        and scaled by ``w σ / Σw``; the image is ``Re Σ ... e^{iφ}``, phase centre at
+        ``[L//2, L//2]``.
+        """
+        n = self._amp.shape[0]
+        eps = np.empty(n, np.complex64)
+        eps.real = rng.standard_normal(n, dtype=np.float32)
+        eps.imag = rng.standard_normal(n, dtype=np.float32)
+        eps *= self._amp
+        return self._plan.nu2u(forward=False, points=eps).real.astype(np.float64)
 
     def tiles(self, rng: np.random.Generator, count: int) -> np.ndarray:
         """``count`` noise tiles, shape (count, N, N), from as many large images as needed."""

@@ -1,0 +1,1 @@
+"""On-disk formats: datasets (HDF5 shards), Measurement Sets, FITS images."""

@@ -9,9 +9,9 @@ from .simulate import (
     instrument,
     observe,
     simulate_source,
+    snr_from_lag_psf,
     source_seed,
     source_streams,
-    snr_from_lag_psf,
 )
 
 __all__ = ["predict_exponential", "predict_image", "shear_matrix", "Observation",

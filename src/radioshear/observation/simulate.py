@@ -34,11 +34,11 @@ from ..population import Galaxy, draw_galaxy, render_galaxy
 from ..telescope import (
     UVCoverage,
     baseline_sigma_jy,
-    compute_uvw,
     hour_angles,
     load_layout,
     sefd_jy,
 )
+from ..telescope.uvcoverage import baseline_xyz, project_baselines
 from .predict import predict_image
 from .record import Observation, Visibilities
 
@@ -61,10 +61,11 @@ class Instrument:
     time_s: np.ndarray  # (n_times,)
     ha_rad: np.ndarray  # (n_times,)
     freq_hz: np.ndarray  # (nchan,)
+    xyz_m: np.ndarray  # (n_baselines, 3) equatorial baseline vectors
 
     def coverage(self, dec_rad: float) -> UVCoverage:
         """uv coverage of a pointing at declination ``dec_rad`` (time-major rows)."""
-        uvw = compute_uvw(self.enu_m, self.lat_rad, dec_rad, self.ha_rad, self.ant1, self.ant2)
+        uvw = project_baselines(self.xyz_m, dec_rad, self.ha_rad)
         nt, nb = len(self.time_s), len(self.ant1)
         return UVCoverage(uvw_m=uvw, time_s=np.repeat(self.time_s, nb),
                           ant1=np.tile(self.ant1, nt), ant2=np.tile(self.ant2, nt),
@@ -86,11 +87,13 @@ def instrument(cfg: TelescopeConfig) -> Instrument:
                               bandwidth_hz=cfg.channel_width_hz, efficiency=cfg.efficiency)
     t, ha = hour_angles(start_h=cfg.hour_angle_start_h, duration_h=cfg.duration_h,
                         integration_s=cfg.integration_s)
-    for a in (ant1, ant2, sigma, t, ha):
+    lat = layout.lat_deg * DEG_TO_RAD
+    xyz = baseline_xyz(layout.enu_m, lat, ant1, ant2)
+    for a in (ant1, ant2, sigma, t, ha, xyz):
         a.setflags(write=False)
-    return Instrument(config=cfg, enu_m=layout.enu_m, lat_rad=layout.lat_deg * DEG_TO_RAD,
-                      ant1=ant1, ant2=ant2, sigma_baseline=sigma, time_s=t, ha_rad=ha,
-                      freq_hz=cfg.channel_frequencies_hz())
+    return Instrument(config=cfg, enu_m=layout.enu_m, lat_rad=lat, ant1=ant1, ant2=ant2,
+                      sigma_baseline=sigma, time_s=t, ha_rad=ha,
+                      freq_hz=cfg.channel_frequencies_hz(), xyz_m=xyz)
 
 
 def source_seed(master_seed: int, index: int) -> int:
@@ -106,11 +109,15 @@ def source_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator]
 
 
 def draw_noise(rng: np.random.Generator, sigma_rows: np.ndarray, nchan: int) -> np.ndarray:
-    """Complex visibility noise, shape (nrow, nchan): σ (N(0,1) + i N(0,1))."""
+    """Complex visibility noise, shape (nrow, nchan), complex128: σ (N(0,1) + i N(0,1)).
+
+    The standard normals are drawn in single precision (twice as fast; a float32 normal
+    deviate is exact to 6e-8 of itself), real block first, then the imaginary block.
+    """
     shape = (sigma_rows.shape[0], nchan)
-    re = rng.standard_normal(shape)
-    im = rng.standard_normal(shape)
-    noise = re + 1j * im
+    noise = np.empty(shape, np.complex128)
+    noise.real = rng.standard_normal(shape, dtype=np.float32)
+    noise.imag = rng.standard_normal(shape, dtype=np.float32)
     noise *= sigma_rows[:, None]
     return noise
 
@@ -162,7 +169,8 @@ def observe(true_image: np.ndarray, *, dec_rad: float, tel: TelescopeConfig,
         else:
             dirty = PSFConvolver(psf2)(true_image) + gr.image(noise, weights) / wsum
     if model_vis is not None:
-        snr = float(np.sqrt(np.sum((model_vis.real**2 + model_vis.imag**2) * natural)))
+        mv = model_vis.view(np.float64).reshape(cov.nrow, nchan, 2)
+        snr = float(np.sqrt(np.einsum("rci,rci,rc->", mv, mv, natural)))
     else:
         snr = snr_from_lag_psf(true_image, q_natural)
     vis = None

@@ -30,7 +30,7 @@ import numpy as np
 
 from ..constants import EARTH_ROTATION_RATE
 
-__all__ = ["UVCoverage", "hour_angles", "compute_uvw"]
+__all__ = ["UVCoverage", "hour_angles", "compute_uvw", "baseline_xyz", "project_baselines"]
 
 
 def hour_angles(
@@ -75,21 +75,40 @@ def compute_uvw(enu_m: np.ndarray, lat_rad: float, dec_rad: float, ha_rad: np.nd
     ndarray, shape (n_times * n_baselines, 3), float64
         Baseline vector ``r[ant2] - r[ant1]`` projected; time-major rows.
     """
+    return project_baselines(baseline_xyz(enu_m, lat_rad, ant1, ant2), dec_rad, ha_rad)
+
+
+def baseline_xyz(enu_m: np.ndarray, lat_rad: float, ant1: np.ndarray,
+                 ant2: np.ndarray) -> np.ndarray:
+    """Equatorial (X, Y, Z) of each baseline ``r[ant2] - r[ant1]``, shape (n_baselines, 3)."""
     sl, cl = np.sin(lat_rad), np.cos(lat_rad)
-    e, n, u = enu_m[:, 0], enu_m[:, 1], enu_m[:, 2]
-    xyz = np.stack([-n * sl + u * cl, e, n * cl + u * sl], axis=1)  # per dish
+    b = enu_m[ant2] - enu_m[ant1]
+    e, n, u = b[:, 0], b[:, 1], b[:, 2]
+    return np.stack([-n * sl + u * cl, e, n * cl + u * sl], axis=1)
+
+
+def project_baselines(xyz: np.ndarray, dec_rad: float, ha_rad: np.ndarray) -> np.ndarray:
+    """uvw (metres) of equatorial baselines ``xyz`` (n_baselines, 3) at each hour angle.
+
+    Returns
+    -------
+    ndarray, shape (n_times * n_baselines, 3), time-major.
+    """
     sd, cd = np.sin(dec_rad), np.cos(dec_rad)
-    sh, ch = np.sin(ha_rad), np.cos(ha_rad)
-    # per dish and time: project, then difference (linear, so it equals projecting b)
-    X, Y, Z = xyz[:, 0][None, :], xyz[:, 1][None, :], xyz[:, 2][None, :]
-    sh, ch = sh[:, None], ch[:, None]
-    uu = sh * X + ch * Y
-    vv = -sd * ch * X + sd * sh * Y + cd * Z
-    ww = cd * ch * X - cd * sh * Y + sd * Z
-    out = np.empty((len(ha_rad), len(ant1), 3))
-    out[..., 0] = uu[:, ant2] - uu[:, ant1]
-    out[..., 1] = vv[:, ant2] - vv[:, ant1]
-    out[..., 2] = ww[:, ant2] - ww[:, ant1]
+    sh, ch = np.sin(ha_rad)[:, None], np.cos(ha_rad)[:, None]
+    X, Y, Z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    out = np.empty((len(ha_rad), len(X), 3))
+    tmp = np.empty((len(ha_rad), len(X)))
+    u, v, w = out[..., 0], out[..., 1], out[..., 2]
+    np.multiply(sh, X, out=u)
+    u += np.multiply(ch, Y, out=tmp)
+    # v = sd (-ch X + sh Y) + cd Z ;  w = cd (ch X - sh Y) + sd Z
+    np.multiply(ch, X, out=tmp)
+    tmp -= sh * Y
+    np.multiply(tmp, -sd, out=v)
+    v += cd * Z
+    np.multiply(tmp, cd, out=w)
+    w += sd * Z
     return out.reshape(-1, 3)
 
 

@@ -1,0 +1,283 @@
+"""Sharded HDF5 datasets of simulated sources.
+
+Layout of a dataset directory::
+
+    DIR/manifest.json            what made it: n, seed, shard size, configuration, version
+    DIR/shards/shard-00000.h5    sources [0, shard_size), one file per shard
+    DIR/catalogue.fits           all catalogue rows (written when the run completes)
+
+Each shard holds, for its ``count`` sources starting at ``first``:
+
+==============  ===========================  ========  ==========================
+dataset         shape                        dtype     units
+==============  ===========================  ========  ==========================
+``true``        (count, N, N)                float64   Jy / pixel
+``dirty``       (count, N, N)                float64   Jy / beam
+``psf``         (count, 2N, 2N)              float32   peak 1 at [N, N]
+``catalogue``   (count,) structured          mixed     see :data:`CATALOGUE_DTYPE`
+``vis/…``       optional raw visibilities    --        :class:`Visibilities` fields
+==============  ===========================  ========  ==========================
+
+Visibilities.  Raw visibilities are 1,853,376 complex values per source plus uvw and
+weights, about 80 MB; 2,500 of them would not fit on a small disk.  By default a dataset
+stores none and :meth:`Dataset.observation` *regenerates* them on demand, bit for bit, from
+the source's stored seed and the stored configuration (the simulator draws everything about
+a source from that seed alone).  ``store_visibilities=True`` (``simulate --visibilities``)
+stores them in the shard instead, for small sets that must travel without radioshear.
+
+Integrity.  A shard is written to ``*.partial`` and renamed only once complete, and
+``manifest.json`` says ``"complete": true`` only after every shard exists, so an
+interrupted run never leaves anything that looks complete; re-running the same command
+resumes, skipping finished shards.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DatasetError
+
+__all__ = ["Dataset", "DatasetWriter", "CATALOGUE_DTYPE", "FORMAT_NAME", "FORMAT_VERSION"]
+
+FORMAT_NAME = "radioshear-dataset"
+FORMAT_VERSION = 1
+
+#: Catalogue row of one source.  flux in Jy, sizes in arcsec, angles in rad, noise_rms in
+#: Jy/beam; ``seed`` regenerates the source; ``snr`` is the visibility SNR sqrt(Σ|v|²/σ²).
+CATALOGUE_DTYPE = np.dtype([
+    ("index", "i8"), ("seed", "u8"), ("flux_jy", "f8"), ("hlr_arcsec", "f8"),
+    ("sersic_n", "f8"), ("g1", "f8"), ("g2", "f8"), ("ra_rad", "f8"), ("dec_rad", "f8"),
+    ("snr", "f8"), ("noise_rms", "f8"),
+])
+_UNITS = {"flux_jy": "Jy", "hlr_arcsec": "arcsec", "ra_rad": "rad", "dec_rad": "rad",
+          "noise_rms": "Jy/beam"}
+_VIS_FIELDS = ("uvw_m", "freq_hz", "vis", "sigma", "weight", "ant1", "ant2", "time_s", "model")
+
+
+def _shard_name(k: int) -> str:
+    return f"shard-{k:05d}.h5"
+
+
+@dataclasses.dataclass
+class DatasetWriter:
+    """Writes shards of a dataset; see :func:`radioshear.pipeline.simulate_dataset`."""
+
+    root: Path
+
+    def write_shard(self, k: int, first: int, observations, rows, *,
+                    store_visibilities: bool) -> Path:
+        """Write shard ``k`` atomically (``.partial`` then rename)."""
+        import h5py
+
+        shards = self.root / "shards"
+        shards.mkdir(parents=True, exist_ok=True)
+        final = shards / _shard_name(k)
+        tmp = final.with_suffix(".h5.partial")
+        cat = np.zeros(len(rows), CATALOGUE_DTYPE)
+        for i, row in enumerate(rows):
+            for name in CATALOGUE_DTYPE.names:
+                cat[name][i] = row[name]
+        opts = dict(compression="gzip", compression_opts=1, shuffle=True, track_times=False)
+        with h5py.File(tmp, "w", track_order=True) as f:
+            f.attrs["first"] = int(first)
+            f.attrs["count"] = len(rows)
+            f.create_dataset("true", data=np.stack([o.true_image for o in observations]), **opts)
+            f.create_dataset("dirty", data=np.stack([o.dirty for o in observations]), **opts)
+            f.create_dataset("psf", data=np.stack([o.psf for o in observations])
+                             .astype(np.float32), **opts)
+            f.create_dataset("catalogue", data=cat, track_times=False)
+            if store_visibilities:
+                g = f.create_group("vis", track_order=True)
+                for i, o in enumerate(observations):
+                    gi = g.create_group(str(i), track_order=True)
+                    for name in _VIS_FIELDS:
+                        value = getattr(o.visibilities, name)
+                        if value is not None:
+                            gi.create_dataset(name, data=value, track_times=False)
+            f.attrs["complete"] = True
+        os.replace(tmp, final)
+        return final
+
+
+class Dataset:
+    """A simulated dataset on disk (read side).
+
+    Parameters
+    ----------
+    root : path
+        The dataset directory.
+    require_complete : bool
+        Raise :class:`DatasetError` if the run that made it has not finished.
+
+    Raises
+    ------
+    DatasetError
+        Missing directory or manifest, unknown format, incomplete run, missing or corrupt
+        shard.
+    """
+
+    def __init__(self, root, *, require_complete: bool = True):
+        self.root = Path(root)
+        mpath = self.root / "manifest.json"
+        if not self.root.is_dir():
+            raise DatasetError(f"dataset {self.root}: no such directory")
+        if not mpath.is_file():
+            raise DatasetError(f"dataset {self.root}: no manifest.json (expected a directory "
+                               "written by `radioshear simulate`)")
+        try:
+            self.manifest = json.loads(mpath.read_text("utf-8"))
+        except (OSError, ValueError) as exc:
+            raise DatasetError(f"dataset {self.root}: manifest.json is unreadable ({exc})") \
+                from None
+        if self.manifest.get("format") != FORMAT_NAME:
+            raise DatasetError(f"dataset {self.root}: manifest format "
+                               f"{self.manifest.get('format')!r}, expected {FORMAT_NAME!r}")
+        if self.manifest.get("version") != FORMAT_VERSION:
+            raise DatasetError(f"dataset {self.root}: format version "
+                               f"{self.manifest.get('version')!r}, this radioshear reads "
+                               f"{FORMAT_VERSION}")
+        if require_complete and not self.manifest.get("complete"):
+            raise DatasetError(f"dataset {self.root}: incomplete (the run that wrote it did "
+                               "not finish); run the same `radioshear simulate` to resume")
+        self._cat = None
+
+    # -- manifest --------------------------------------------------------------------------
+    @property
+    def n_sources(self) -> int:
+        return int(self.manifest["n_sources"])
+
+    @property
+    def shard_size(self) -> int:
+        return int(self.manifest["shard_size"])
+
+    @property
+    def seed(self) -> int:
+        return int(self.manifest["seed"])
+
+    @property
+    def has_visibilities(self) -> bool:
+        return bool(self.manifest.get("store_visibilities"))
+
+    @property
+    def config(self):
+        from ..config import SimulationConfig
+
+        return SimulationConfig.from_dict(self.manifest["config"],
+                                          source=str(self.root / "manifest.json"))
+
+    def __len__(self) -> int:
+        return self.n_sources
+
+    def shard_path(self, k: int) -> Path:
+        return self.root / "shards" / _shard_name(k)
+
+    def _locate(self, i: int) -> tuple[Path, int]:
+        if not 0 <= i < self.n_sources:
+            raise DatasetError(f"dataset {self.root}: source {i} out of range "
+                               f"[0, {self.n_sources})")
+        k, j = divmod(i, self.shard_size)
+        path = self.shard_path(k)
+        if not path.is_file():
+            raise DatasetError(f"dataset {self.root}: shard {path.name} is missing")
+        return path, j
+
+    def _open(self, path: Path):
+        import h5py
+
+        try:
+            f = h5py.File(path, "r")
+        except OSError as exc:
+            raise DatasetError(f"dataset {self.root}: shard {path.name} is corrupt or "
+                               f"truncated ({exc})") from None
+        if not f.attrs.get("complete", False):
+            f.close()
+            raise DatasetError(f"dataset {self.root}: shard {path.name} is incomplete")
+        return f
+
+    # -- data ------------------------------------------------------------------------------
+    def catalogue(self) -> np.ndarray:
+        """All catalogue rows, structured array of :data:`CATALOGUE_DTYPE`, shape (n,)."""
+        if self._cat is None:
+            n_shards = -(-self.n_sources // self.shard_size)
+            parts = []
+            for k in range(n_shards):
+                path = self.shard_path(k)
+                if not path.is_file():
+                    raise DatasetError(f"dataset {self.root}: shard {path.name} is missing")
+                with self._open(path) as f:
+                    parts.append(self._read(f, "catalogue", k))
+            self._cat = np.concatenate(parts)
+        return self._cat
+
+    def _read(self, f, name, k, index=slice(None)):
+        try:
+            return f[name][index]
+        except (KeyError, OSError, ValueError) as exc:
+            raise DatasetError(f"dataset {self.root}: shard {_shard_name(k)} has no readable "
+                               f"'{name}' ({exc})") from None
+
+    def observation(self, i: int, *, visibilities: bool = False):
+        """The :class:`~radioshear.observation.Observation` of source ``i``.
+
+        With ``visibilities=True`` the record carries the visibilities: read from the shard
+        when stored, otherwise regenerated bit-identically from the source's seed.
+        """
+        from ..observation import Observation
+
+        path, j = self._locate(i)
+        k = i // self.shard_size
+        with self._open(path) as f:
+            true = self._read(f, "true", k, j)
+            dirty = self._read(f, "dirty", k, j)
+            psf = self._read(f, "psf", k, j).astype(np.float64)
+            row = self._read(f, "catalogue", k, j)
+            vis = None
+            if visibilities and "vis" in f:
+                vis = self._read_vis(f, j, k)
+        cat = {name: row[name].item() for name in CATALOGUE_DTYPE.names}
+        cfg = self.config
+        if visibilities and vis is None:
+            vis = self.regenerate(i).visibilities
+        return Observation(source_id=i, dirty=dirty, psf=psf,
+                           pixel_scale_arcsec=cfg.imaging.pixel_scale_arcsec,
+                           ra_rad=cat["ra_rad"], dec_rad=cat["dec_rad"],
+                           noise_rms=cat["noise_rms"], true_image=true, visibilities=vis,
+                           catalogue=cat)
+
+    def _read_vis(self, f, j, k):
+        from ..observation import Visibilities
+
+        g = f["vis"][str(j)]
+        kw = {name: (g[name][()] if name in g else None) for name in _VIS_FIELDS}
+        if any(kw[n] is None for n in _VIS_FIELDS if n != "model"):
+            raise DatasetError(f"dataset {self.root}: shard {_shard_name(k)}: visibilities of "
+                               f"entry {j} are incomplete")
+        return Visibilities(**kw)
+
+    def regenerate(self, i: int):
+        """Re-simulate source ``i`` with its visibilities, from its seed (bit-identical)."""
+        from ..observation import simulate_source
+
+        cat = self.catalogue()[i]
+        obs, _ = simulate_source(i, self.seed, self.config, path=self.manifest["path"],
+                                 keep_visibilities=True, seed=int(cat["seed"]))
+        return obs
+
+
+def write_catalogue_fits(root: Path, cat: np.ndarray) -> Path:
+    """Write the consolidated catalogue as ``catalogue.fits`` with units (astropy)."""
+    from astropy.table import Table
+
+    t = Table(cat)
+    for name, unit in _UNITS.items():
+        t[name].unit = unit
+    path = Path(root) / "catalogue.fits"
+    tmp = path.with_suffix(".fits.partial")
+    t.write(tmp, format="fits", overwrite=True)
+    os.replace(tmp, path)
+    return path
