@@ -126,6 +126,9 @@ class PopulationConfig:
         if not 0.3 <= self.sersic_n_min < self.sersic_n_max <= 6.2:
             raise ConfigError(f"{s}.sersic_n_min", (self.sersic_n_min, self.sersic_n_max),
                               "0.3 <= sersic_n_min < sersic_n_max <= 6.2 (GalSim's Sersic range)")
+        if not isinstance(self.ellipticity_is_distortion, bool):
+            raise ConfigError(f"{s}.ellipticity_is_distortion", self.ellipticity_is_distortion,
+                              "true or false")
         if not 0.0 < self.ellipticity_max < 1.0:
             raise ConfigError(f"{s}.ellipticity_max", self.ellipticity_max, "in (0, 1)")
         if not -90.0 <= self.dec_min_deg < self.dec_max_deg <= 90.0:
@@ -166,7 +169,8 @@ class TelescopeConfig:
                      "aeff_over_tsys", "efficiency"):
             _positive(s, name, getattr(self, name))
         _finite(s, "hour_angle_start_h", self.hour_angle_start_h)
-        if not isinstance(self.n_channels, int) or self.n_channels < 1:
+        if (not isinstance(self.n_channels, int) or isinstance(self.n_channels, bool)
+                or self.n_channels < 1):
             raise ConfigError(f"{s}.n_channels", self.n_channels, "an integer >= 1")
         if self.bandwidth_hz >= 2 * self.frequency_hz:
             raise ConfigError(f"{s}.bandwidth_hz", self.bandwidth_hz,
@@ -179,8 +183,10 @@ class TelescopeConfig:
         if n_times < 1 or abs(n_times * self.integration_s - self.duration_h * 3600) > 1e-6:
             raise ConfigError(f"{s}.integration_s", self.integration_s,
                               "a divisor of duration_h * 3600 s")
-        if abs(self.hour_angle_start_h) + self.duration_h > 24:
-            raise ConfigError(f"{s}.duration_h", self.duration_h, "a track within +-12 h")
+        if self.hour_angle_start_h < -12 or self.hour_angle_start_h + self.duration_h > 12:
+            raise ConfigError(f"{s}.duration_h", self.duration_h,
+                              "a track within hour angles -12 h ... +12 h (start "
+                              f"{self.hour_angle_start_h} h)")
 
     @property
     def n_times(self) -> int:
@@ -230,6 +236,8 @@ class ImagingConfig:
         _finite(s, "epsilon", self.epsilon)
         if not 1e-12 < self.epsilon < 1e-1:
             raise ConfigError(f"{s}.epsilon", self.epsilon, "in (1e-12, 0.1)")
+        if not isinstance(self.wgridding, bool):
+            raise ConfigError(f"{s}.wgridding", self.wgridding, "true or false")
 
     @property
     def pixel_scale_rad(self) -> float:

@@ -32,7 +32,7 @@ def grid_image(vis, uvw_m, freq_hz, weights, *, npix, pixel_scale_rad, epsilon,
                        wgt=np.ascontiguousarray(weights, dtype=np.float64),
                        npix_x=npix, npix_y=npix, pixsize_x=pixel_scale_rad,
                        pixsize_y=pixel_scale_rad, epsilon=epsilon, do_wgridding=wgridding,
-                       flip_u=True, nthreads=nthreads)
+                       flip_u=True, flip_w=True, divide_by_n=False, nthreads=nthreads)
     return from_ducc(out)
 
 

@@ -19,6 +19,10 @@ def predict_image(image: np.ndarray, uvw_m: np.ndarray, freq_hz: np.ndarray, *,
                   nthreads: int = 1) -> np.ndarray:
     """Visibilities of a pixel image (each pixel a delta function at its centre) via ducc0.
 
+    ducc0's own convention is ``exp(-2πi(u l_d + v m - w(n-1)))`` over its ``[i_l, i_m]``
+    array; ``flip_u`` (x = -l) and ``flip_w`` give radioshear's
+    ``exp(-2πi(u l + v m + w(n-1)))``; ``divide_by_n=False`` keeps pixels as fluxes.
+
     Parameters
     ----------
     image : ndarray, shape (ny, nx), float64, Jy / pixel
@@ -38,7 +42,8 @@ def predict_image(image: np.ndarray, uvw_m: np.ndarray, freq_hz: np.ndarray, *,
     return wg.dirty2vis(uvw=np.ascontiguousarray(uvw_m), freq=np.asarray(freq_hz, float),
                         dirty=to_ducc(image), pixsize_x=pixel_scale_rad,
                         pixsize_y=pixel_scale_rad, epsilon=epsilon,
-                        do_wgridding=wgridding, flip_u=True, nthreads=nthreads)
+                        do_wgridding=wgridding, flip_u=True, flip_w=True,
+                        divide_by_n=False, nthreads=nthreads)
 
 
 def shear_matrix(g1: float, g2: float) -> np.ndarray:
