@@ -72,12 +72,37 @@ def build_parser() -> argparse.ArgumentParser:
     _source_args(pl)
     pl.add_argument("--out", help="PNG path (default: DATA/plot-WHAT-SOURCE.png)")
 
+    b = sub.add_parser("bench", help="Table 1: shape methods on a dataset, metrics, Fig. 4")
+    b.add_argument("--data", help="dataset directory (created with --simulate)")
+    b.add_argument("--methods", required=True, help="comma-separated, e.g. supercals,moments")
+    b.add_argument("--n", type=_int("--n", 1), help="use the first N sources (all)")
+    b.add_argument("--out", default="bench-output", help="results directory (bench-output)")
+    b.add_argument("--simulate", type=_int("--simulate", 1), metavar="N",
+                   help="simulate N sources first (into --data or OUT/dataset)")
+    b.add_argument("--seed", type=_int("--seed"), default=0, help="seed for --simulate (0)")
+    b.add_argument("--config", help="TOML simulation configuration for --simulate")
+    b.add_argument("--workers", type=_int("--workers", 1), default=1)
+    b.add_argument("--scheduler", help="address of an existing Dask scheduler")
+    b.add_argument("--no-progress", action="store_true")
+    b.add_argument("--supercals-population", default="default",
+                   help="SuperCALS population calibration: default, none or a JSON file")
+
+    c = sub.add_parser("calibrate", help="fit SuperCALS' population-level calibration")
+    c.add_argument("method", choices=("supercals",))
+    c.add_argument("--data", help="calibration dataset (created with --simulate)")
+    c.add_argument("--simulate", type=_int("--simulate", 1), metavar="N")
+    c.add_argument("--seed", type=_int("--seed"), default=999)
+    c.add_argument("--out", required=True, help="calibration JSON file to write")
+    c.add_argument("--work", default="calibration-work", help="scratch directory")
+    c.add_argument("--workers", type=_int("--workers", 1), default=1)
+    c.add_argument("--no-progress", action="store_true")
+
     i = sub.add_parser("info", help="summarise a dataset")
     i.add_argument("data")
 
     d = sub.add_parser("demo", help="the main job on small defaults")
     d.add_argument("--out", default="demo-output", help="output directory (demo-output)")
-    d.add_argument("--n", type=_int("--n", 1), default=4)
+    d.add_argument("--n", type=_int("--n", 1), default=24)
     d.add_argument("--seed", type=_int("--seed"), default=2026)
     return p
 
@@ -151,34 +176,59 @@ def _cmd_info(a):
     return 0
 
 
+def _cmd_bench(a):
+    from .config import load_config
+    from .pipeline.bench import run_bench
+
+    methods = [m.strip() for m in a.methods.split(",") if m.strip()]
+    summary = run_bench(data=a.data, methods=methods, out=a.out, n=a.n, simulate=a.simulate,
+                        seed=a.seed, config=load_config(a.config), workers=a.workers,
+                        scheduler=a.scheduler, progress=not a.no_progress,
+                        method_options={"supercals": {"population": a.supercals_population}})
+    print((Path(a.out) / "table1.md").read_text(), end="")
+    print(f"wrote {Path(a.out) / 'bench.json'}, table1.md, fig4_residuals.png, "
+          f"sources_<method>.fits ({summary['n_sources']} sources)")
+    return 0
+
+
+def _cmd_calibrate(a):
+    from .pipeline.calibrate import calibrate_supercals
+
+    cal = calibrate_supercals(out=a.out, data=a.data, simulate=a.simulate, seed=a.seed,
+                              work=a.work, workers=a.workers, progress=not a.no_progress,
+                              command="radioshear " + " ".join(sys.argv[1:]))
+    print(f"m = {cal['m']}, c = {cal['c']} from {cal['n']} sources; wrote {a.out}")
+    return 0
+
+
 def _cmd_demo(a):
     from . import plotting
     from .config import SimulationConfig
-    from .pipeline import simulate_dataset
+    from .pipeline.bench import run_bench
+    from .pipeline.simulate import simulate_dataset
 
     out = Path(a.out)
     ds = simulate_dataset(out / "dataset", n=a.n, seed=a.seed, config=SimulationConfig(),
-                          shard_size=a.n, overwrite=True)
-    obs = [ds.observation(i, visibilities=(i == 0)) for i in range(ds.n_sources)]
-    fig = plotting.plot_overview(obs, out / "demo-overview.png")
-    fig1 = plotting.plot_uv(obs[0], out / "demo-fig1-uv-psf.png")
-    cat = ds.catalogue()
-    print(f"{'src':>3} {'I0 [µJy]':>9} {'hlr [″]':>8} {'n':>5} {'g1':>7} {'g2':>7} "
-          f"{'dec [°]':>8} {'SNR':>7} {'σ_pix [µJy/b]':>14}")
-    import numpy as np
+                          shard_size=8)
+    shown = [ds.observation(i, visibilities=True) for i in range(min(3, ds.n_sources))]
+    fig = plotting.plot_overview(shown, out / "demo-overview.png")
+    fig1 = plotting.plot_uv(shown[0], out / "demo-fig1-uv-psf.png")
+    print(f"simulated {ds.n_sources} sources, {shown[0].visibilities.n_visibilities:,} "
+          f"visibilities each; pixel noise {shown[0].noise_rms * 1e6:.3f} µJy/beam "
+          f"(source 0)")
+    from .methods import available_methods
 
-    for r in cat:
-        print(f"{r['index']:3d} {r['flux_jy'] * 1e6:9.1f} {r['hlr_arcsec']:8.3f} "
-              f"{r['sersic_n']:5.2f} {r['g1']:7.3f} {r['g2']:7.3f} "
-              f"{np.degrees(r['dec_rad']):8.2f} {r['snr']:7.1f} {r['noise_rms'] * 1e6:14.3f}")
-    print(f"visibilities per source: {obs[0].visibilities.n_visibilities:,}")
-    print(f"wrote {fig}\nwrote {fig1}")
+    summary = run_bench(data=ds.root, methods=available_methods(), out=out / "bench",
+                        progress=True)
+    print((out / "bench" / "table1.md").read_text(), end="")
+    print(f"wrote {fig}\nwrote {fig1}\nwrote {out / 'bench' / 'fig4_residuals.png'}\n"
+          f"wrote {out / 'bench' / 'bench.json'} ({summary['n_sources']} sources)")
     return 0
 
 
 COMMANDS = {"simulate": _cmd_simulate, "export-ms": _cmd_export_ms,
             "export-fits": _cmd_export_fits, "plot": _cmd_plot, "info": _cmd_info,
-            "demo": _cmd_demo}
+            "demo": _cmd_demo, "bench": _cmd_bench, "calibrate": _cmd_calibrate}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -21,6 +21,7 @@ from pathlib import Path
 from ..config import SimulationConfig
 from ..errors import ConfigError, DatasetError
 from ..io.dataset import FORMAT_NAME, FORMAT_VERSION, Dataset, DatasetWriter, write_catalogue_fits
+from .executor import run_tasks
 
 __all__ = ["simulate_dataset", "simulate_shard"]
 
@@ -42,6 +43,11 @@ def simulate_shard(root: str, k: int, first: int, count: int, seed: int, config:
     DatasetWriter(Path(root)).write_shard(k, first, observations, rows,
                                           store_visibilities=store_visibilities)
     return k
+
+
+def simulate_shard_task(*args):
+    """Module-level indirection so tests can replace :func:`simulate_shard`."""
+    return simulate_shard(*args)
 
 
 def _manifest(n, seed, shard_size, cfg, path, store_visibilities, complete):
@@ -147,43 +153,11 @@ def simulate_dataset(out, *, n: int, seed: int, config: SimulationConfig | None 
         tasks.append((str(root), k, first, count, seed, cfg.to_dict(), path, store_visibilities))
     n_shards = -(-n // shard_size)
     log.info("%d of %d shards to simulate", len(tasks), n_shards)
-    _run(tasks, workers=workers, scheduler=scheduler, progress=progress,
-         total=n_shards, done=n_shards - len(tasks))
+    run_tasks(simulate_shard_task, tasks, workers=workers, scheduler=scheduler,
+              progress=progress, total=n_shards, done=n_shards - len(tasks), desc="simulate",
+              unit="shard")
     ds = Dataset(root, require_complete=False)
     write_catalogue_fits(root, ds.catalogue())
     manifest["complete"] = True
     _write_manifest(root, manifest)
     return Dataset(root)
-
-
-def _run(tasks, *, workers, scheduler, progress, total, done):
-    from tqdm import tqdm
-
-    bar = tqdm(total=total, initial=done, unit="shard", disable=not progress,
-               desc="simulate", dynamic_ncols=True)
-    try:
-        if scheduler is None and workers == 1:
-            for t in tasks:
-                simulate_shard(*t)
-                bar.update()
-            return
-        from distributed import Client, LocalCluster, as_completed
-
-        if scheduler is not None:
-            client = Client(scheduler)
-            cluster = None
-        else:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
-            client = Client(cluster)
-        try:
-            futures = [client.submit(simulate_shard, *t, pure=False) for t in tasks]
-            for fut in as_completed(futures):
-                fut.result()
-                bar.update()
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
-    finally:
-        bar.close()

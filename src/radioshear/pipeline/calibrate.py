@@ -1,0 +1,69 @@
+"""Population-level calibration of SuperCALS on a separate simulated set.
+
+``radioshear calibrate supercals --simulate N --seed S --out FILE`` simulates N sources with
+radioshear's own simulator (a seed different from any test set), runs SuperCALS with the
+source-level calibration only, fits ``ε̂_src − ε = m ε + c`` per component on the resolved
+sources and writes a small versioned JSON file recording the command, seed, git revision
+and configuration that made it.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["calibrate_supercals", "CALIBRATION_FORMAT"]
+
+CALIBRATION_FORMAT = 1
+
+
+def _git_revision() -> str:
+    try:
+        res = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                             timeout=10, cwd=Path(__file__).parent)
+        rev = res.stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10,
+                               cwd=Path(__file__).parent).stdout.strip()
+        return (rev + ("+dirty" if dirty else "")) if rev else "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def calibrate_supercals(*, out, data=None, simulate=None, seed=999, work="calibration-work",
+                        workers=1, progress=True, command="") -> dict:
+    """Fit and write SuperCALS' population calibration; returns the written record."""
+    from .. import __version__
+    from ..io.dataset import Dataset
+    from ..methods.supercals import fit_population_calibration
+    from .bench import run_bench
+
+    work = Path(work)
+    summary = run_bench(data=data, methods=["supercals"], out=work, simulate=simulate,
+                        seed=seed, workers=workers, progress=progress, figure=False,
+                        method_options={"supercals": {"population": "none"}})
+    from .bench import load_results
+
+    t = load_results(work, "supercals")
+    ok = (np.asarray(t["flag"]) == 0) & np.isfinite(np.asarray(t["e1"], float))
+    e_true = np.stack([t["e1_true"], t["e2_true"]], axis=1)[ok]
+    e_src = np.stack([t["x_e1_src"], t["x_e2_src"]], axis=1)[ok]
+    fit = fit_population_calibration(e_true, e_src)
+    ds = Dataset(summary["dataset"])
+    record = {"format": CALIBRATION_FORMAT, "method": "supercals", **fit,
+              "n_sources": int(len(t)), "dataset_seed": ds.seed,
+              "dataset_config": ds.manifest["config"], "command": command,
+              "git_revision": _git_revision(), "radioshear_version": __version__,
+              "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+              "source_level_metrics": summary["methods"]["supercals"]}
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".json.partial")
+    tmp.write_text(json.dumps(record, indent=2, default=float) + "\n")
+    os.replace(tmp, out)
+    return record

@@ -1,0 +1,186 @@
+"""The shared battery every shape method must pass, plus MS-CLEAN and the metrics."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from radioshear.config import SimulationConfig, TelescopeConfig
+from radioshear.errors import ConfigError, Flag
+from radioshear.imaging import PSFConvolver
+from radioshear.methods import available_methods, flag_names, get_method
+from radioshear.metrics import linear_bias, shape_metrics
+from radioshear.observation import Observation, observe
+
+#: Noise-free recovery tolerance per method, |ê - g| / |g|.  moments measures the dirty
+#: image with the dirty PSF, whose sidelobes HSM's Gaussian-PSF correction cannot remove:
+#: it shrinks shapes by ~25 %, which is why the calibrated methods exist.
+RTOL = {"moments": 0.35, "supercals": 0.05}
+OPTIONS = {"supercals": {"population": "none"}}
+G = (0.2, -0.1)
+
+
+def _rot90(img):
+    """Rotate by +90° (x towards y) about pixel [n//2, n//2]: new[y', x'] = old[y, x] with
+    (x - c, y - c) = (y' - c, -(x' - c))."""
+    n = img.shape[0]
+    c = n // 2
+    yy, xx = np.mgrid[0:n, 0:n]
+    return img[(c - (xx - c)) % n, (c + (yy - c)) % n]
+
+
+@pytest.fixture(scope="module")
+def psf2():
+    cfg = SimulationConfig(telescope=TelescopeConfig(duration_h=1.0, integration_s=600.0,
+                                                     hour_angle_start_h=-0.5))
+    obs, _ = observe(np.zeros((128, 128)), dec_rad=np.deg2rad(-30.0), tel=cfg.telescope,
+                     img=cfg.imaging, noise_rng=np.random.default_rng(0))
+    return obs.psf
+
+
+def _galaxy(g, flux=1e-4, hlr=0.6):
+    import galsim
+
+    im = galsim.ImageD(128, 128, scale=0.143)
+    galsim.Exponential(half_light_radius=hlr, flux=flux).shear(g1=g[0], g2=g[1]) \
+        .drawImage(image=im, center=im.center)
+    return im.array
+
+
+def _obs(true, psf2, noise=None, rng=None):
+    dirty = PSFConvolver(psf2)(true)
+    rms = 1e-9
+    if noise is not None:
+        from scipy.ndimage import gaussian_filter
+
+        field = gaussian_filter(rng.standard_normal(dirty.shape), 1.5)
+        dirty = dirty + noise * field / field.std()
+        rms = noise
+    return Observation(source_id=0, dirty=dirty, psf=psf2, pixel_scale_arcsec=0.143,
+                       ra_rad=0.0, dec_rad=-0.5, noise_rms=rms, true_image=true)
+
+
+METHODS = [m for m in available_methods() if m in RTOL]
+
+
+def test_every_builtin_method_is_in_the_battery():
+    assert set(available_methods()) >= {"moments", "supercals"}
+    assert set(METHODS) == set(available_methods()), "add new methods to RTOL"
+
+
+@pytest.mark.parametrize("name", METHODS)
+def test_noise_free_recovery(name, psf2):
+    res = get_method(name, **OPTIONS.get(name, {})).measure(_obs(_galaxy(G), psf2))
+    assert res.flag == 0, res.flag_name
+    assert math.hypot(res.e1 - G[0], res.e2 - G[1]) < RTOL[name] * math.hypot(*G)
+    assert res.seconds > 0 and res.weight > 0
+
+
+@pytest.mark.parametrize("name", METHODS)
+def test_rotation_by_90_degrees_flips_the_ellipticity(name, psf2):
+    m = get_method(name, **OPTIONS.get(name, {}))
+    rng = np.random.default_rng(4)
+    base = _obs(_galaxy(G), psf2, noise=1e-6, rng=rng)
+    rot = dataclasses.replace(base, dirty=_rot90(base.dirty), psf=_rot90(base.psf))
+    a, b = m.measure(base), m.measure(rot)
+    assert a.flag == 0 and b.flag == 0
+    assert abs(a.e1 + b.e1) < 2e-3 and abs(a.e2 + b.e2) < 2e-3, (a, b)
+    assert abs(a.e1) > 0.05  # and the estimate was not trivially zero
+
+
+@pytest.mark.parametrize("name", METHODS)
+@pytest.mark.parametrize("garbage", ["nan", "zeros", "noise_only", "bad_psf", "inf_psf"])
+def test_garbage_input_is_a_flagged_row(name, garbage, psf2):
+    rng = np.random.default_rng(9)
+    obs = _obs(_galaxy(G), psf2)
+    if garbage == "nan":
+        d = obs.dirty.copy()
+        d[3, 5] = np.nan
+        obs = dataclasses.replace(obs, dirty=d)
+    elif garbage == "zeros":
+        obs = dataclasses.replace(obs, dirty=np.zeros_like(obs.dirty), noise_rms=1e-6)
+    elif garbage == "noise_only":
+        obs = _obs(np.zeros((128, 128)), psf2, noise=1e-6, rng=rng)
+    elif garbage == "bad_psf":
+        obs = dataclasses.replace(obs, psf=obs.psf[:10, :10])
+    else:
+        p = obs.psf.copy()
+        p[0, 0] = np.inf
+        obs = dataclasses.replace(obs, psf=p)
+    res = get_method(name, **OPTIONS.get(name, {})).measure(obs)
+    assert res.flag != 0, (garbage, res)
+    assert res.weight == 0 and flag_names(res.flag) != "OK"
+
+
+def test_unknown_method_and_bad_options():
+    with pytest.raises(ConfigError, match="--methods"):
+        get_method("nonesuch")
+    with pytest.raises(ConfigError, match="moments.estimator"):
+        get_method("moments", estimator="XYZ")
+    with pytest.raises(ConfigError, match="supercals.population"):
+        get_method("supercals", population="/no/such/calibration.json")
+
+
+def test_flag_names():
+    assert flag_names(0) == "OK"
+    assert flag_names(Flag.NO_SIGNAL | Flag.NON_FINITE) == "NO_SIGNAL|NON_FINITE"
+
+
+# --- MS-CLEAN ----------------------------------------------------------------------------
+def test_msclean_recovers_a_point_source(psf2):
+    from radioshear.deconvolution import msclean
+
+    true = np.zeros((128, 128))
+    true[66, 61] = 5e-5
+    res = msclean(PSFConvolver(psf2)(true), psf2, noise_rms=1e-8)
+    assert res.model.sum() == pytest.approx(5e-5, rel=0.01)
+    assert np.unravel_index(res.model.argmax(), res.model.shape) == (66, 61)
+    assert np.abs(res.residual).max() < 0.02 * 5e-5
+    assert res.restored.max() == pytest.approx(5e-5, rel=0.02)  # peak 1 beam: Jy/beam
+
+
+def test_msclean_extended_source_flux_and_residual(psf2):
+    from radioshear.deconvolution import msclean
+
+    true = _galaxy((0.1, 0.2), flux=1e-4, hlr=0.8)
+    dirty = PSFConvolver(psf2)(true)
+    res = msclean(dirty, psf2, noise_rms=1e-8)
+    assert res.model.sum() == pytest.approx(1e-4, rel=0.03)
+    assert np.abs(res.residual).max() < 0.05 * np.abs(dirty).max()
+    assert res.n_iter > 10 and res.n_major >= 1
+
+
+def test_clean_beam_fit_recovers_a_gaussian():
+    from radioshear.deconvolution import CleanBeam, fit_clean_beam
+
+    beam = CleanBeam(2.5, 1.6, 0.4)
+    got = fit_clean_beam(beam.image(128))
+    assert got.sigma_major == pytest.approx(2.5, rel=1e-3)
+    assert got.sigma_minor == pytest.approx(1.6, rel=1e-3)
+    assert got.theta == pytest.approx(0.4, abs=1e-3)
+
+
+# --- metrics -----------------------------------------------------------------------------
+def test_linear_bias_recovers_known_m_and_c():
+    rng = np.random.default_rng(1)
+    e = rng.normal(0, 0.2, 20000)
+    est = (1 + 0.03) * e - 0.002 + rng.normal(0, 0.05, e.size)
+    fit = linear_bias(e, est)
+    assert abs(fit["m"] - 0.03) < 4 * fit["m_err"] and fit["m_err"] < 0.002
+    assert abs(fit["c"] + 0.002) < 4 * fit["c_err"]
+
+
+def test_shape_metrics_against_numpy():
+    rng = np.random.default_rng(2)
+    t = rng.normal(0, 0.2, (500, 2))
+    e = t + rng.normal(0, 0.05, t.shape)
+    flags = np.zeros(500, int)
+    flags[:10] = 2
+    e[:10] = np.nan
+    m = shape_metrics(t, e, flags, np.full(500, 0.1))
+    ok = slice(10, None)
+    assert m["rmse"][0] == pytest.approx(np.sqrt(np.mean((e[ok, 0] - t[ok, 0]) ** 2)))
+    assert m["pearson"][1] == pytest.approx(np.corrcoef(e[ok, 1], t[ok, 1])[0, 1])
+    assert m["resolved_fraction"] == pytest.approx(0.98)
+    assert m["time_per_source_s"] == pytest.approx(0.1)
