@@ -44,7 +44,7 @@ def bench_paths(cfg, n):
     simulate_source(0, 1, cfg, path="visibility")  # warm caches (layout, imports)
     out = {}
     for path in ("visibility", "fast"):
-        med, mean = _median_time(lambda i: simulate_source(i, 1, cfg, path=path), n)
+        med, mean = _median_time(lambda i, p=path: simulate_source(i, 1, cfg, path=p), n)
         out[path] = {"median_s": med, "mean_s": mean}
     med, mean = _median_time(
         lambda i: simulate_source(i, 1, cfg, path="visibility", keep_visibilities=True), n)

@@ -16,6 +16,7 @@ __all__ = ["register", "get_method", "available_methods"]
 _BUILTIN = {
     "moments": "radioshear.methods.moments:MomentsMethod",
     "supercals": "radioshear.methods.supercals:SuperCALS",
+    "lensfit": "radioshear.methods.lensfit:LensFit",
 }
 _REGISTERED: dict[str, type] = {}
 
