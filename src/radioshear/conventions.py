@@ -12,8 +12,12 @@ Sky axes and image arrays
 
 Visibilities
 ------------
-* ``V(u, v, w) = sum_pix I(l, m) exp(-2 pi i (u l + v m + w (n - 1)))`` (the convention of
-  CASA, WSClean and ducc0), ``u`` towards East, ``v`` North, in wavelengths.
+* ``V(u, v, w) = sum_pix I(l, m) exp(-2 pi i (u l + v m + w (n - 1)))`` with
+  ``uvw = r[ant2] - r[ant1]`` projected (:mod:`radioshear.telescope.uvcoverage`), ``u``
+  towards East, ``v`` North, in wavelengths (ducc0's sign).  casacore computes the same
+  uvw for a Measurement Set, but the MS ``DATA`` column holds the complex conjugate
+  (WSClean images unconjugated data reflected through the phase centre);
+  :mod:`radioshear.io.ms` conjugates on writing and reading, checked against WSClean.
 * Array ``uvw`` has shape ``(nrow, 3)``, float64, metres; divide by the wavelength for λ.
 * ducc0 wants its image as ``[i_l, i_m]`` with l increasing along axis 0; radioshear images
   are handed to it as ``image.T`` with ``flip_u=True`` (x = -l), see :func:`to_ducc`.

@@ -10,9 +10,13 @@ baseline beyond the Nyquist radius lands where the pixel-sampled DFT aliases it)
     w^{B}_i = \frac{w_i}{1 + W_{k(i)} f^2}, \qquad
     f^2 = \frac{(5 \cdot 10^{-R})^2}{Σ_k W_k^2 / Σ_i w_i}
 
-(Briggs 1995, eq. 3.13; CASA ``weighting='briggs'``; WSClean ``-weight briggs R`` with
-``-weighting-rank-filter 0``).  R = +2 is close to natural, R = -2 close to uniform
-(:math:`w_i / W_{k(i)}`).
+(Briggs 1995, eq. 3.13; the formula of CASA ``weighting='briggs'`` and WSClean
+``-weight briggs R``).  Cells are assigned by rounding to the nearest multiple of Δu on the
+N-cell image grid.  WSClean instead uses ``floor`` on its padded grid, which changes which
+visibilities share a cell: with ``-weighting-rank-filter 0`` its R = -0.5 dirty image
+differs from radioshear's by 6-9 % of the peak on a 1 h track, and agrees to 5e-5 when
+its cell rule is reproduced (``tests/test_ms.py``).  R = +2 is close to natural, R = -2
+close to uniform (:math:`w_i / W_{k(i)}`).
 """
 
 from __future__ import annotations

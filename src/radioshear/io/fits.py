@@ -1,0 +1,153 @@
+r"""FITS export of one observation's images with a celestial (SIN) WCS.
+
+:func:`write_fits` writes ``PREFIX-true.fits`` (the sky model, Jy/pixel, when the observation
+has one), ``PREFIX-dirty.fits`` (Jy/beam) and ``PREFIX-psf.fits`` (the central N×N of the
+PSF, peak 1), the names WSClean gives its dirty image and PSF.
+
+Orientation
+-----------
+A radioshear image ``[iy, ix]`` goes into the FITS data array unchanged (astropy's
+``data[NAXIS2 - 1, NAXIS1 - 1]`` order), as :mod:`radioshear.conventions` lays out: FITS
+axis 1 is x (West), ``CTYPE1 = 'RA---SIN'``, ``CDELT1 = -pixel scale`` (RA increasing to
+the left, as WSClean and CASA write it); axis 2 is y (North), ``CDELT2 = +pixel scale``;
+the phase centre, pixel ``[N//2, N//2]``, is ``CRPIX1 = CRPIX2 = N/2 + 1`` with
+``CRVAL = (ra, dec)`` in degrees, FK5 J2000 (the MS FIELD frame, WSClean's ``RADESYS``).
+The SIN projection's intermediate coordinates are exactly the direction cosines
+``(l, m) = (-x θ, y θ)`` radioshear images on, so the WCS is exact across the image.  The
+header is 2-D (WSClean's FREQ and STOKES axes are left out: an :class:`Observation` does not
+carry its frequency).  Data are float64 (BITPIX -64).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import uuid
+from pathlib import Path
+
+import numpy as np
+from astropy.io import fits
+from astropy.wcs import WCS
+
+from ..errors import DatasetError
+from ..observation.record import Observation
+
+__all__ = ["write_fits", "image_wcs", "SUFFIXES"]
+
+#: File name suffixes after ``PREFIX``, in the order :func:`write_fits` returns them.
+SUFFIXES = ("-true.fits", "-dirty.fits", "-psf.fits")
+#: ``TELESCOP`` keyword (the MS writer's ``OBSERVATION.TELESCOPE_NAME``).
+_TELESCOPE = "SKA-Mid"
+
+
+def image_wcs(n: int, pixel_scale_arcsec: float, ra_rad: float, dec_rad: float) -> WCS:
+    """The celestial WCS of an N×N radioshear image.
+
+    Parameters
+    ----------
+    n : int
+        Image side, pixels.
+    pixel_scale_arcsec : float
+        Pixel scale, arcsec.
+    ra_rad, dec_rad : float
+        Phase centre, radians (the image's pixel ``[n//2, n//2]``).
+
+    Returns
+    -------
+    astropy.wcs.WCS
+        2-D, ``RA---SIN``/``DEC--SIN``, ``CDELT1 < 0``, ``CRPIX = n/2 + 1``, FK5 J2000.
+    """
+    w = WCS(naxis=2)
+    scale_deg = float(pixel_scale_arcsec) / 3600.0
+    w.wcs.ctype = ["RA---SIN", "DEC--SIN"]
+    w.wcs.cunit = ["deg", "deg"]
+    w.wcs.crpix = [n / 2 + 1, n / 2 + 1]
+    w.wcs.cdelt = [-scale_deg, scale_deg]
+    w.wcs.crval = [math.degrees(float(ra_rad)) % 360.0, math.degrees(float(dec_rad))]
+    w.wcs.radesys = "FK5"
+    w.wcs.equinox = 2000.0
+    w.wcs.set()
+    return w
+
+
+def _header(obs: Observation, n: int, bunit: str, what: str) -> fits.Header:
+    hdr = image_wcs(n, obs.pixel_scale_arcsec, obs.ra_rad, obs.dec_rad).to_header()
+    hdr.remove("MJDREF", ignore_missing=True)  # no time axis
+    hdr["BUNIT"] = (bunit, "Jy per beam" if bunit == "JY/BEAM" else "Jy per pixel")
+    hdr["BTYPE"] = ("Intensity", what)
+    hdr["TELESCOP"] = _TELESCOPE
+    hdr["OBJECT"] = (f"radioshear-{obs.source_id}", "the MS FIELD name")
+    hdr["SRCID"] = (int(obs.source_id), "radioshear source id")
+    hdr["ORIGIN"] = "radioshear"
+    hdr["PIXSCALE"] = (float(obs.pixel_scale_arcsec), "pixel scale, arcsec")
+    hdr["NOISERMS"] = (float(obs.noise_rms), "RMS of the dirty-image noise, Jy/beam")
+    if obs.visibilities is not None:
+        freq = np.asarray(obs.visibilities.freq_hz, float)
+        hdr["REFFREQ"] = (float(freq.mean()), "mean channel frequency, Hz")
+        hdr["NCHAN"] = (int(freq.size), "channels imaged")
+        hdr["NVIS"] = (int(obs.visibilities.n_visibilities), "visibilities imaged")
+    return hdr
+
+
+def write_fits(prefix, obs: Observation, *, overwrite: bool = False) -> list[Path]:
+    """Write an observation's images as FITS files named like WSClean's.
+
+    Parameters
+    ----------
+    prefix : str or Path
+        Files are ``{prefix}-true.fits`` (only when ``obs.true_image`` is not None, BUNIT
+        ``JY/PIXEL``), ``{prefix}-dirty.fits`` (``JY/BEAM``) and ``{prefix}-psf.fits``
+        (:attr:`Observation.psf_n`, N×N, peak 1 at the phase centre, ``JY/BEAM`` as WSClean
+        writes its PSF).  The parent directory must exist.
+    obs : Observation
+        ``dirty`` (N, N) Jy/beam, ``psf`` (2N, 2N), ``true_image`` (N, N) Jy/pixel or None.
+    overwrite : bool
+        Replace existing files.  Without it, nothing is written if any of them exists.
+
+    Returns
+    -------
+    list of Path
+        The files written, in the order true (if any), dirty, psf.
+
+    Raises
+    ------
+    DatasetError
+        A file exists and ``overwrite`` is False, the parent directory is missing, or a file
+        cannot be written.
+    ValueError
+        The images have inconsistent shapes.
+    """
+    prefix = Path(prefix)
+    n = obs.image_size
+    if obs.dirty.shape != (n, n) or obs.psf.shape != (2 * n, 2 * n):
+        raise ValueError(f"cannot write {prefix}-*.fits: dirty {obs.dirty.shape} and psf "
+                         f"{obs.psf.shape} must be (N, N) and (2N, 2N)")
+    if obs.true_image is not None and obs.true_image.shape != (n, n):
+        raise ValueError(f"cannot write {prefix}-true.fits: true_image {obs.true_image.shape} "
+                         f"must be ({n}, {n})")
+    images = []
+    if obs.true_image is not None:
+        images.append((SUFFIXES[0], obs.true_image, "JY/PIXEL", "sky model"))
+    images.append((SUFFIXES[1], obs.dirty, "JY/BEAM", "dirty image"))
+    images.append((SUFFIXES[2], obs.psf_n, "JY/BEAM", "point spread function"))
+    paths = [prefix.parent / f"{prefix.name}{suffix}" for suffix, *_ in images]
+    if not prefix.parent.is_dir():
+        raise DatasetError(f"{paths[0]}: directory {prefix.parent} does not exist")
+    if not overwrite:
+        existing = [str(p) for p in paths if p.exists() or p.is_symlink()]
+        if existing:
+            raise DatasetError(f"{existing[0]}: already exists (pass overwrite=True to replace "
+                               "it)")
+    for path, (_, data, bunit, what) in zip(paths, images, strict=True):
+        hdu = fits.PrimaryHDU(data=np.ascontiguousarray(data, dtype=np.float64),
+                              header=_header(obs, n, bunit, what))
+        tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex[:8]}"
+        try:
+            hdu.writeto(tmp)
+            os.replace(tmp, path)
+        except OSError as exc:
+            raise DatasetError(f"{path}: cannot be written ({exc})") from None
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+    return paths
