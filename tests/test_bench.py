@@ -45,7 +45,7 @@ def test_bench_resumes_without_redoing_sources(dataset, tmp_path, monkeypatch):
     out = tmp_path / "res"
     run_bench(data=dataset, methods=["moments"], out=out, chunk=2, progress=False,
               figure=False)
-    parts = sorted((out / "parts" / "moments").glob("*.fits"))
+    parts = sorted((out / "parts").glob("moments-*/*.fits"))
     assert len(parts) == 3
     parts[1].unlink()  # as if killed before this chunk finished
     calls = []
@@ -59,6 +59,11 @@ def test_bench_resumes_without_redoing_sources(dataset, tmp_path, monkeypatch):
     run_bench(data=dataset, methods=["moments"], out=out, chunk=2, progress=False,
               figure=False)
     assert calls == [[2, 3]]
+    # other options are other results: nothing is reused
+    calls.clear()
+    run_bench(data=dataset, methods=["moments"], out=out, chunk=2, progress=False,
+              figure=False, method_options={"moments": {"estimator": "KSB"}})
+    assert calls == [[0, 1], [2, 3], [4, 5]]
 
 
 def test_bench_errors_before_any_work(dataset, tmp_path):

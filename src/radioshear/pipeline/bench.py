@@ -6,7 +6,7 @@ Output directory ``RESULTS``::
     RESULTS/table1.md                  Table 1-style Markdown, both components
     RESULTS/fig4_residuals.png         Fig. 4: ε̂₁ − ε₁ against ε₁ (KDE contours, fits)
     RESULTS/sources_<method>.fits      per-source results of each method
-    RESULTS/parts/<method>/part-NNNNN.fits   per-chunk results (resume state)
+    RESULTS/parts/<method>-<options hash>/part-NNNNN.fits   per-chunk results (resume)
 
 ``bench.json``::
 
@@ -83,11 +83,20 @@ def measure_chunk(data: str, method: str, options: dict, indices: list, out: str
     return len(indices)
 
 
-def load_results(out: Path, method: str):
-    """All per-source results of ``method`` under ``out`` as one astropy Table."""
+def _parts_dir(out: Path, method: str, options: dict) -> Path:
+    """Resume state is keyed by method *and* options: other options, other results."""
+    import hashlib
+
+    key = hashlib.sha256(json.dumps(options, sort_keys=True, default=str).encode()) \
+        .hexdigest()[:10]
+    return Path(out) / "parts" / f"{method}-{key}"
+
+
+def load_results(out: Path, method: str, options: dict | None = None):
+    """All per-source results of ``method`` (run with ``options``) under ``out``."""
     from astropy.table import Table, vstack
 
-    parts = sorted((Path(out) / "parts" / method).glob("part-*.fits"))
+    parts = sorted(_parts_dir(out, method, options or {}).glob("part-*.fits"))
     if not parts:
         raise DatasetError(f"bench results {out}: no results for method {method!r}")
     t = vstack([Table.read(p) for p in parts], metadata_conflicts="silent")
@@ -165,7 +174,8 @@ def run_bench(*, data: str | Path | None, methods: list[str], out: str | Path,
     for name in methods:
         for k, first in enumerate(range(0, n_use, chunk)):
             idx = list(range(first, min(first + chunk, n_use)))
-            part = out / "parts" / name / f"part-{k:05d}-{first}-{idx[-1]}.fits"
+            part = _parts_dir(out, name, method_options.get(name, {})) / \
+                f"part-{k:05d}-{first}-{idx[-1]}.fits"
             n_chunks += 1
             if part.exists():
                 continue
@@ -176,7 +186,7 @@ def run_bench(*, data: str | Path | None, methods: list[str], out: str | Path,
 
     results, tables = {}, {}
     for name in methods:
-        t = load_results(out, name)
+        t = load_results(out, name, method_options.get(name, {}))
         t = t[t["index"] < n_use]
         tables[name] = t
         t.write(out / f"sources_{name}.fits", overwrite=True)
