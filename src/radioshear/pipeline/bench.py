@@ -83,20 +83,23 @@ def measure_chunk(data: str, method: str, options: dict, indices: list, out: str
     return len(indices)
 
 
-def _parts_dir(out: Path, method: str, options: dict) -> Path:
-    """Resume state is keyed by method *and* options: other options, other results."""
+def _parts_dir(out: Path, method: str, options: dict, ds: Dataset) -> Path:
+    """Resume state is keyed by method, options and the dataset's seed and configuration
+    (which fix every source bit for bit): anything else gives other results."""
     import hashlib
 
-    key = hashlib.sha256(json.dumps(options, sort_keys=True, default=str).encode()) \
+    ident = {"options": options, "seed": ds.seed, "config": ds.manifest["config"],
+             "path": ds.manifest["path"]}
+    key = hashlib.sha256(json.dumps(ident, sort_keys=True, default=str).encode()) \
         .hexdigest()[:10]
     return Path(out) / "parts" / f"{method}-{key}"
 
 
-def load_results(out: Path, method: str, options: dict | None = None):
-    """All per-source results of ``method`` (run with ``options``) under ``out``."""
+def load_results(out: Path, method: str, options: dict | None, ds: Dataset):
+    """All per-source results of ``method`` (run with ``options`` on ``ds``) under ``out``."""
     from astropy.table import Table, vstack
 
-    parts = sorted(_parts_dir(out, method, options or {}).glob("part-*.fits"))
+    parts = sorted(_parts_dir(out, method, options or {}, ds).glob("part-*.fits"))
     if not parts:
         raise DatasetError(f"bench results {out}: no results for method {method!r}")
     t = vstack([Table.read(p) for p in parts], metadata_conflicts="silent")
@@ -174,7 +177,7 @@ def run_bench(*, data: str | Path | None, methods: list[str], out: str | Path,
     for name in methods:
         for k, first in enumerate(range(0, n_use, chunk)):
             idx = list(range(first, min(first + chunk, n_use)))
-            part = _parts_dir(out, name, method_options.get(name, {})) / \
+            part = _parts_dir(out, name, method_options.get(name, {}), ds) / \
                 f"part-{k:05d}-{first}-{idx[-1]}.fits"
             n_chunks += 1
             if part.exists():
@@ -186,7 +189,7 @@ def run_bench(*, data: str | Path | None, methods: list[str], out: str | Path,
 
     results, tables = {}, {}
     for name in methods:
-        t = load_results(out, name, method_options.get(name, {}))
+        t = load_results(out, name, method_options.get(name, {}), ds)
         t = t[t["index"] < n_use]
         tables[name] = t
         t.write(out / f"sources_{name}.fits", overwrite=True)

@@ -49,12 +49,13 @@ def calibrate_supercals(*, out, data=None, simulate=None, seed=999, work="calibr
                         method_options={"supercals": {"population": "none"}})
     from .bench import load_results
 
-    t = load_results(work, "supercals", {"population": "none"})
+    ds = Dataset(summary["dataset"])
+    t = load_results(work, "supercals", {"population": "none"}, ds)
+    t = t[t["index"] < summary["n_sources"]]
     ok = (np.asarray(t["flag"]) == 0) & np.isfinite(np.asarray(t["e1"], float))
     e_true = np.stack([t["e1_true"], t["e2_true"]], axis=1)[ok]
     e_src = np.stack([t["x_e1_src"], t["x_e2_src"]], axis=1)[ok]
     fit = fit_population_calibration(e_true, e_src)
-    ds = Dataset(summary["dataset"])
     record = {"format": CALIBRATION_FORMAT, "method": "supercals", **fit,
               "n_sources": int(len(t)), "dataset_seed": ds.seed,
               "dataset_config": ds.manifest["config"], "command": command,
