@@ -88,3 +88,23 @@ def test_cli_bench_simulates_and_reports(tmp_path, capsys):
     assert main(["bench", "--methods", "moments", "--data", str(tmp_path / "nope"),
                  "--out", str(out)]) == 2
     assert "no such directory" in capsys.readouterr().err
+
+
+def test_calibrate_writes_a_versioned_file_supercals_can_load(dataset, tmp_path):
+    from radioshear.methods import get_method
+    from radioshear.pipeline.calibrate import calibrate_supercals
+
+    out = tmp_path / "cal.json"
+    rec = calibrate_supercals(out=out, data=dataset, work=tmp_path / "w", progress=False,
+                              command="radioshear calibrate supercals (test)")
+    data = json.loads(out.read_text())
+    for key in ("m", "c", "m_err", "c_err", "n", "dataset_seed", "git_revision", "command",
+                "dataset_config", "date"):
+        assert key in data
+    assert data["dataset_seed"] == 31 and data["n"] == rec["n"] >= 5
+    m = get_method("supercals", population=str(out))
+    assert m.calibration["m"] == data["m"]
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"m": [0.1], "c": [0, 0]}')
+    with pytest.raises(ConfigError, match="population"):
+        get_method("supercals", population=str(bad))
