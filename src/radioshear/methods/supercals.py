@@ -125,7 +125,10 @@ class SuperCALS(ShapeMethod):
         self.grid = np.stack([g1.ravel(), g2.ravel()], axis=1)
         self.options = {"estimator": estimator, "stamp": stamp,
                         "min_good_fraction": min_good_fraction, "population": population,
-                        "n_injections": len(self.grid)}
+                        "n_injections": len(self.grid), "clean": repr(self.clean_config)}
+        if self.calibration is not None:
+            self.options["population_m"] = list(self.calibration["m"])
+            self.options["population_c"] = list(self.calibration["c"])
 
     def source_level(self, obs) -> dict:
         """Steps 1-4 of the source-level calibration; returns a dict of diagnostics.

@@ -158,8 +158,10 @@ def run_bench(*, data: str | Path | None, methods: list[str], out: str | Path,
         raise ConfigError("--methods", methods, "at least one method name")
     classes = {name: method_class(name) for name in methods}  # unknown names fail here
     method_options = method_options or {}
-    for name, cls in classes.items():  # bad options fail before any work
-        cls(**method_options.get(name, {}))
+    # bad options fail before any work; resolved options (e.g. the calibration a method
+    # loaded) key the resume state
+    resolved = {name: getattr(cls(**method_options.get(name, {})), "options", {})
+                for name, cls in classes.items()}
     out = Path(out)
     if simulate is not None:
         data = out / "dataset" if data is None else Path(data)
@@ -177,7 +179,7 @@ def run_bench(*, data: str | Path | None, methods: list[str], out: str | Path,
     for name in methods:
         for k, first in enumerate(range(0, n_use, chunk)):
             idx = list(range(first, min(first + chunk, n_use)))
-            part = _parts_dir(out, name, method_options.get(name, {}), ds) / \
+            part = _parts_dir(out, name, resolved[name], ds) / \
                 f"part-{k:05d}-{first}-{idx[-1]}.fits"
             n_chunks += 1
             if part.exists():
@@ -189,15 +191,14 @@ def run_bench(*, data: str | Path | None, methods: list[str], out: str | Path,
 
     results, tables = {}, {}
     for name in methods:
-        t = load_results(out, name, method_options.get(name, {}), ds)
+        t = load_results(out, name, resolved[name], ds)
         t = t[t["index"] < n_use]
         tables[name] = t
         t.write(out / f"sources_{name}.fits", overwrite=True)
         et = np.stack([t["e1_true"], t["e2_true"]], axis=1)
         ee = np.stack([t["e1"], t["e2"]], axis=1)
         r = shape_metrics(et, ee, np.asarray(t["flag"]), np.asarray(t["seconds"]))
-        r["options"] = classes[name](**method_options.get(name, {})).options \
-            if hasattr(classes[name], "__init__") else {}
+        r["options"] = resolved[name]
         results[name] = r
     summary = {"n_sources": int(n_use), "dataset": str(ds.root), "seed": ds.seed,
                "methods": results}

@@ -50,7 +50,9 @@ def calibrate_supercals(*, out, data=None, simulate=None, seed=999, work="calibr
     from .bench import load_results
 
     ds = Dataset(summary["dataset"])
-    t = load_results(work, "supercals", {"population": "none"}, ds)
+    from ..methods import get_method
+
+    t = load_results(work, "supercals", get_method("supercals", population="none").options, ds)
     t = t[t["index"] < summary["n_sources"]]
     ok = (np.asarray(t["flag"]) == 0) & np.isfinite(np.asarray(t["e1"], float))
     e_true = np.stack([t["e1_true"], t["e2_true"]], axis=1)[ok]
