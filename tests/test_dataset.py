@@ -45,8 +45,8 @@ def test_same_seed_same_dataset_whatever_the_worker_count(tmp_path, tiny_cfg):
                          workers=2, progress=False)
     (xa, ca), (xb, cb) = _arrays(a), _arrays(b)
     np.testing.assert_array_equal(ca, cb)
-    for ta, tb in zip(xa, xb):
-        for u, v in zip(ta, tb):
+    for ta, tb in zip(xa, xb, strict=True):
+        for u, v in zip(ta, tb, strict=True):
             np.testing.assert_array_equal(u, v)
     c = simulate_dataset(tmp_path / "c", n=4, seed=4, config=tiny_cfg, shard_size=1,
                          progress=False)

@@ -1,22 +1,28 @@
 """The shared battery every shape method must pass, plus MS-CLEAN and the metrics."""
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
 import pytest
 
 from radioshear.config import SimulationConfig, TelescopeConfig
+from radioshear.constants import ARCSEC_TO_RAD
 from radioshear.errors import ConfigError, Flag
 from radioshear.imaging import PSFConvolver
 from radioshear.methods import available_methods, flag_names, get_method
+from radioshear.methods.registry import method_class
 from radioshear.metrics import linear_bias, shape_metrics
-from radioshear.observation import Observation, observe
+from radioshear.observation import Observation, Visibilities, instrument, observe, predict_image
 
 #: Noise-free recovery tolerance per method, |ê - g| / |g|.  moments measures the dirty
 #: image with the dirty PSF, whose sidelobes HSM's Gaussian-PSF correction cannot remove:
-#: it shrinks shapes by ~25 %, which is why the calibrated methods exist.
-RTOL = {"moments": 0.35, "supercals": 0.05}
+#: it shrinks shapes by ~25 %, which is why the calibrated methods exist.  lensfit fits the
+#: visibilities with the exact model of a pixelised exponential (pixel window and nearest
+#: aliases) by maximum likelihood: noiseless it recovers g to ~1e-4; 1 % allows for the
+#: aliases it drops and GalSim's rendering accuracy.
+RTOL = {"moments": 0.35, "supercals": 0.05, "lensfit": 0.01}
 OPTIONS = {"supercals": {"population": "none"}}
 G = (0.2, -0.1)
 
@@ -48,6 +54,40 @@ def _galaxy(g, flux=1e-4, hlr=0.6):
     return im.array
 
 
+#: The psf2 fixture's telescope (1 h track, 6 integrations): the visibilities' coverage.
+TINY_TEL = TelescopeConfig(duration_h=1.0, integration_s=600.0, hour_angle_start_h=-0.5)
+
+
+@functools.lru_cache(maxsize=1)
+def _coverage():
+    inst = instrument(TINY_TEL)
+    return inst, inst.coverage(np.deg2rad(-30.0))
+
+
+def _visibilities(true, noisy, rng):
+    """The sky's visibilities on the psf2 coverage (noise σ of the instrument if ``noisy``),
+    natural weights, for the methods that fit visibilities."""
+    inst, cov = _coverage()
+    model = predict_image(true, cov.uvw_m, inst.freq_hz, pixel_scale_rad=0.143 * ARCSEC_TO_RAD,
+                          epsilon=1e-7)
+    sigma = inst.sigma_rows()
+    vis = model.copy()
+    if noisy:
+        vis += sigma[:, None] * (rng.standard_normal(model.shape)
+                                 + 1j * rng.standard_normal(model.shape))
+    weight = np.broadcast_to((1.0 / sigma**2)[:, None], model.shape)
+    return Visibilities(uvw_m=cov.uvw_m, freq_hz=inst.freq_hz, vis=vis, sigma=sigma,
+                        weight=weight, ant1=cov.ant1, ant2=cov.ant2, time_s=cov.time_s,
+                        model=model)
+
+
+def _rot90_vis(vis):
+    """The visibilities of the sky rotated by +90° (x towards y): the same values at
+    ``k' = R k``, i.e. ``(u, v) -> (v, -u)`` (k = (-u, v) in the (West, North) frame)."""
+    uvw = vis.uvw_m
+    return dataclasses.replace(vis, uvw_m=np.stack([uvw[:, 1], -uvw[:, 0], uvw[:, 2]], 1))
+
+
 def _obs(true, psf2, noise=None, rng=None):
     dirty = PSFConvolver(psf2)(true)
     rms = 1e-9
@@ -58,7 +98,8 @@ def _obs(true, psf2, noise=None, rng=None):
         dirty = dirty + noise * field / field.std()
         rms = noise
     return Observation(source_id=0, dirty=dirty, psf=psf2, pixel_scale_arcsec=0.143,
-                       ra_rad=0.0, dec_rad=-0.5, noise_rms=rms, true_image=true)
+                       ra_rad=0.0, dec_rad=-0.5, noise_rms=rms, true_image=true,
+                       visibilities=_visibilities(true, noise is not None, rng))
 
 
 METHODS = [m for m in available_methods() if m in RTOL]
@@ -66,7 +107,7 @@ METHODS = [m for m in available_methods() if m in RTOL]
 
 def test_every_builtin_method_is_in_the_battery():
     assert set(available_methods()) >= {"moments", "supercals"}
-    missing = set(available_methods()) - set(METHODS) - {"lensfit"}  # lensfit: in progress
+    missing = set(available_methods()) - set(METHODS)
     assert not missing, f"add {missing} to RTOL"
 
 
@@ -83,24 +124,40 @@ def test_rotation_by_90_degrees_flips_the_ellipticity(name, psf2):
     m = get_method(name, **OPTIONS.get(name, {}))
     rng = np.random.default_rng(4)
     base = _obs(_galaxy(G), psf2, noise=1e-6, rng=rng)
-    rot = dataclasses.replace(base, dirty=_rot90(base.dirty), psf=_rot90(base.psf))
+    rot = dataclasses.replace(base, dirty=_rot90(base.dirty), psf=_rot90(base.psf),
+                              visibilities=_rot90_vis(base.visibilities))
     a, b = m.measure(base), m.measure(rot)
     assert a.flag == 0 and b.flag == 0
     assert abs(a.e1 + b.e1) < 2e-3 and abs(a.e2 + b.e2) < 2e-3, (a, b)
     assert abs(a.e1) > 0.05  # and the estimate was not trivially zero
 
 
+#: Garbage only a method that reads the visibilities can see.
+VIS_GARBAGE = ("nan_vis", "no_vis")
+
+
 @pytest.mark.parametrize("name", METHODS)
-@pytest.mark.parametrize("garbage", ["nan", "zeros", "noise_only", "bad_psf", "inf_psf"])
+@pytest.mark.parametrize("garbage", ["nan", "zeros", "noise_only", "bad_psf", "inf_psf",
+                                     *VIS_GARBAGE])
 def test_garbage_input_is_a_flagged_row(name, garbage, psf2):
+    if garbage in VIS_GARBAGE and not method_class(name).needs_visibilities:
+        pytest.skip(f"{name} does not read visibilities")
     rng = np.random.default_rng(9)
     obs = _obs(_galaxy(G), psf2)
-    if garbage == "nan":
+    if garbage == "nan_vis":
+        v = obs.visibilities.vis.copy()
+        v[::500] = np.nan
+        obs = dataclasses.replace(obs, visibilities=dataclasses.replace(obs.visibilities, vis=v))
+    elif garbage == "no_vis":
+        obs = dataclasses.replace(obs, visibilities=None)
+    elif garbage == "nan":
         d = obs.dirty.copy()
         d[3, 5] = np.nan
         obs = dataclasses.replace(obs, dirty=d)
     elif garbage == "zeros":
-        obs = dataclasses.replace(obs, dirty=np.zeros_like(obs.dirty), noise_rms=1e-6)
+        vz = dataclasses.replace(obs.visibilities, vis=np.zeros_like(obs.visibilities.vis))
+        obs = dataclasses.replace(obs, dirty=np.zeros_like(obs.dirty), noise_rms=1e-6,
+                                  visibilities=vz)
     elif garbage == "noise_only":
         obs = _obs(np.zeros((128, 128)), psf2, noise=1e-6, rng=rng)
     elif garbage == "bad_psf":

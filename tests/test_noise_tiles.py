@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 
 from radioshear.constants import ARCSEC_TO_RAD
-from radioshear.imaging import NoiseTiler, imaging_weights, noise_rms, psf_image, \
-    tile_correlation
+from radioshear.imaging import NoiseTiler, imaging_weights, noise_rms, psf_image, tile_correlation
 from radioshear.imaging.gridder import PointingGridder
 from radioshear.observation import draw_noise
 

@@ -97,6 +97,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--workers", type=_int("--workers", 1), default=1)
     c.add_argument("--no-progress", action="store_true")
 
+    from .shear_cli import add_parser as add_shear_parser
+
+    add_shear_parser(sub)
+
     i = sub.add_parser("info", help="summarise a dataset")
     i.add_argument("data")
 
@@ -226,9 +230,16 @@ def _cmd_demo(a):
     return 0
 
 
+def _cmd_shear(a):
+    from .shear_cli import run
+
+    return run(a)
+
+
 COMMANDS = {"simulate": _cmd_simulate, "export-ms": _cmd_export_ms,
             "export-fits": _cmd_export_fits, "plot": _cmd_plot, "info": _cmd_info,
-            "demo": _cmd_demo, "bench": _cmd_bench, "calibrate": _cmd_calibrate}
+            "demo": _cmd_demo, "bench": _cmd_bench, "calibrate": _cmd_calibrate,
+            "shear": _cmd_shear}
 
 
 def main(argv: list[str] | None = None) -> int:

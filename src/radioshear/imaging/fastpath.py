@@ -35,7 +35,6 @@ from __future__ import annotations
 import numpy as np
 import scipy.fft
 
-
 __all__ = ["PSFConvolver", "NoiseTiler", "tile_correlation"]
 
 

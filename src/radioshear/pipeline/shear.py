@@ -15,7 +15,8 @@ Output directory ``OUT``::
 
 ``shear.json``::
 
-    {"method": str, "method_options": {...}, "protocol": "pairs" | "paired-noise",
+    {"method": str, "method_options": {...} (the method's resolved options),
+     "protocol": "pairs" | "paired-noise",
      "estimator": "weighted", "n_fields": int, "n_galaxies": int (fields x per_field),
      "n_images": int (n_galaxies x signs), "n_flagged": int, "per_field": int, "ring": int,
      "seed": int, "shear_max": float, "bootstrap": int,
@@ -30,7 +31,9 @@ Output directory ``OUT``::
 
 Reproducibility: each shard is a pure function of ``(seed, configuration, fields, method,
 options, per_field, ring, protocol, shear_max)``, written to ``*.partial`` and renamed when
-complete.  A killed run resumes by skipping complete shards.  ``shear.json`` is computed
+complete.  A killed run resumes by skipping complete shards; the manifest holds the
+method's *resolved* options (e.g. the population calibration SuperCALS loaded), so a run
+is never resumed with a method that has changed under it.  ``shear.json`` is computed
 from all shards, sorted by (field, unit, member, sign), with bootstraps from fixed seeds and
 no timings or paths in it, so it is byte-identical for any ``workers`` and after a resume.
 ducc0 and scipy.fft run single-threaded in each worker; parallelism is across shards.
@@ -276,7 +279,9 @@ def run_shear(*, method: str, n_fields: int, per_field: int, out, seed: int = 0,
         raise ConfigError("--method", method, f"a method that can be imported ({exc})") \
             from None
     try:
-        cls(**method_options)  # bad options fail before any work
+        # bad options fail before any work; the resolved options (e.g. the calibration a
+        # method loaded) key the resume state and are reported in shear.json
+        resolved = _clean(getattr(cls(**method_options), "options", {}) or {})
     except TypeError as exc:
         raise ConfigError("--method-options", method_options,
                           f"options {method!r} accepts ({exc})") from None
@@ -286,7 +291,8 @@ def run_shear(*, method: str, n_fields: int, per_field: int, out, seed: int = 0,
     n_signs = len(signs_of(protocol))
     root = Path(out)
     manifest = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "method": method,
-                "method_options": _clean(method_options), "protocol": protocol,
+                "method_options": _clean(method_options), "resolved_options": resolved,
+                "protocol": protocol,
                 "n_fields": int(n_fields), "per_field": int(per_field), "ring": int(ring),
                 "seed": int(seed), "shear_max": float(shear_max),
                 "shard_size": int(shard_size), "config": cfg.to_dict()}
@@ -323,7 +329,7 @@ def run_shear(*, method: str, n_fields: int, per_field: int, out, seed: int = 0,
               progress=progress, total=n_shards, done=n_shards - len(tasks), desc="shear",
               unit="shard")
     rows, timing = load_rows(root, with_timing=True)
-    doc = summarise(rows, method=method, method_options=_clean(method_options),
+    doc = summarise(rows, method=method, method_options=resolved,
                     protocol=protocol, ring=ring, per_field=per_field, n_fields=n_fields,
                     seed=seed, shear_max=shear_max, n_boot=n_boot, config=cfg.to_dict())
     _write_json(root / "shear.json", doc)
