@@ -162,11 +162,17 @@ def cmd_efficiency(a):
     same = (out / "w1" / "shear.json").read_bytes() == (out / "w2" / "shear.json").read_bytes()
     t1, t2 = res[1][1]["wall_s"], res[2][1]["wall_s"]
     n = res[1][0]["n_images"]
+    cpu1, cpu2 = (res[w][1]["timing"].get("cpu", float("nan")) for w in (1, 2))
+    busy2 = res[2][1]["timing"]["total"]
     print(f"Parallel efficiency, {a.fields} fields × {a.per_field} galaxies ({n:,} images, "
           f"`{a.method}`, `{a.protocol}`): 1 worker (in process) {t1:.1f} s, 2 Dask workers "
           f"{t2:.1f} s (cluster start-up included): speed-up {t1 / t2:.2f}, efficiency "
           f"{t1 / (2 * t2):.0%}; shear.json identical: {same}.  Load average "
-          f"{res[1][1]['load_before']} → {res[2][1]['load_after']}; {_machine()}.")
+          f"{res[1][1]['load_before']} → {res[2][1]['load_after']}; {_machine()}.  CPU "
+          f"per image {1e3 * cpu1 / n:.2f} ms (1 worker) and {1e3 * cpu2 / n:.2f} ms "
+          f"(2 workers); the 2 workers were busy {busy2:.1f} worker-seconds in "
+          f"{t2:.1f} s ({busy2 / t2:.2f} workers on average), and got "
+          f"{cpu2 / busy2:.0%} of a core while busy (the rest went to other jobs).")
 
 
 def cmd_markdown(a):

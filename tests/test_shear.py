@@ -397,3 +397,21 @@ def test_failed_member_drops_its_whole_pair():
     assert np.abs(ghat[:, 0, :] - gamma).max() < 0.1 * 0.3**2
     e = rows["e1"][2:8].reshape(3, 2).mean(axis=1).mean()
     assert ghat[0, 0, 0] == pytest.approx(e, abs=1e-15)
+
+
+def test_local_workers_start_without_dask_malloc_trim(monkeypatch):
+    import os
+
+    import dask
+    import distributed  # noqa: F401
+
+    key = "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_"
+    default = dask.config.get(key)
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", str(default))  # as Dask leaves it
+    with pshear._local_worker_environ():
+        assert dask.config.get(key) is None and "MALLOC_TRIM_THRESHOLD_" not in os.environ
+    assert os.environ["MALLOC_TRIM_THRESHOLD_"] == str(default)
+    assert dask.config.get(key) == default
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "12345")  # the user's own value stays
+    with pshear._local_worker_environ():
+        assert os.environ["MALLOC_TRIM_THRESHOLD_"] == "12345"

@@ -896,6 +896,9 @@ class LensFit(ShapeMethod):
 
     needs_visibilities = True
 
+    #: the harness passes the dataset's population (its priors) when none is given
+    accepts_population_config = True
+
     def __init__(self, *, estimator: str = "ml", both: bool = True, population=None,
                  flux_prior: str = "flat", size_prior: str = "population",
                  ellipticity_prior: str = "population", position: str = "marginalise",

@@ -49,7 +49,7 @@ def measure_chunk(data: str, method: str, options: dict, indices: list, out: str
     from ..methods import flag_names, get_method
 
     ds = Dataset(data)
-    m = get_method(method, **options)
+    m = get_method(method, **_dataset_options(method, options, ds))
     rows = {k: [] for k in _COLUMNS}
     extras: dict[str, list] = {}
     names = []
@@ -81,6 +81,17 @@ def measure_chunk(data: str, method: str, options: dict, indices: list, out: str
     t.write(tmp, format="fits", overwrite=True)
     os.replace(tmp, outp)
     return len(indices)
+
+
+def _dataset_options(method: str, options: dict, ds: Dataset) -> dict:
+    """Options of ``method`` on ``ds``: a method whose priors are the population's gets the
+    dataset's population configuration unless the user gave one."""
+    from ..methods.registry import method_class
+
+    if getattr(method_class(method), "accepts_population_config", False) \
+            and "population" not in options:
+        return {**options, "population": ds.config.population}
+    return options
 
 
 def _parts_dir(out: Path, method: str, options: dict, ds: Dataset) -> Path:
@@ -160,8 +171,9 @@ def run_bench(*, data: str | Path | None, methods: list[str], out: str | Path,
     method_options = method_options or {}
     # bad options fail before any work; resolved options (e.g. the calibration a method
     # loaded) key the resume state
-    resolved = {name: getattr(cls(**method_options.get(name, {})), "options", {})
-                for name, cls in classes.items()}
+    for name, cls in classes.items():
+        cls(**method_options.get(name, {}))
+    resolved = {}
     out = Path(out)
     if simulate is not None:
         data = out / "dataset" if data is None else Path(data)
@@ -170,6 +182,9 @@ def run_bench(*, data: str | Path | None, methods: list[str], out: str | Path,
     if data is None:
         raise ConfigError("--data", None, "a dataset directory (or --simulate N)")
     ds = Dataset(data)
+    for name, cls in classes.items():
+        resolved[name] = getattr(cls(**_dataset_options(name, method_options.get(name, {}),
+                                                        ds)), "options", {})
     n_use = ds.n_sources if n is None else n
     if not 1 <= n_use <= ds.n_sources:
         raise ConfigError("--n", n, f"between 1 and the dataset's {ds.n_sources} sources")
