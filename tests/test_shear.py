@@ -290,6 +290,18 @@ def test_killed_run_resumes_bit_identically(tmp_path, tiny_cfg, monkeypatch):
         (tmp_path / "full" / "shear.json").read_bytes()
     with pytest.raises(DatasetError, match="different parameters"):
         _run(tmp_path / "killed", tiny_cfg, seed=12)
+    # more fields: only the new shards run, and the result is a fresh run's
+    calls.clear()
+    _run(tmp_path / "killed", tiny_cfg, n_fields=5, plots=False)
+    assert calls == [4]
+    _run(tmp_path / "fresh5", tiny_cfg, n_fields=5, plots=False)
+    assert (tmp_path / "killed" / "shear.json").read_bytes() == \
+        (tmp_path / "fresh5" / "shear.json").read_bytes()
+    assert calls == [4, 0, 1, 2, 3, 4]
+    _run(tmp_path / "killed", tiny_cfg, n_fields=4, plots=False)  # fewer: first shards
+    assert calls == [4, 0, 1, 2, 3, 4]
+    assert (tmp_path / "killed" / "shear.json").read_bytes() == \
+        (tmp_path / "full" / "shear.json").read_bytes()
     # a method whose resolved options changed (e.g. a new calibration file) is not resumed
     mpath = tmp_path / "killed" / "manifest.json"
     manifest = json.loads(mpath.read_text())

@@ -31,9 +31,14 @@ Output directory ``OUT``::
 
 Reproducibility: each shard is a pure function of ``(seed, configuration, fields, method,
 options, per_field, ring, protocol, shear_max)``, written to ``*.partial`` and renamed when
-complete.  A killed run resumes by skipping complete shards; the manifest holds the
-method's *resolved* options (e.g. the population calibration SuperCALS loaded), so a run
-is never resumed with a method that has changed under it.  ``shear.json`` is computed
+complete.  A shard holds one array per column of
+:data:`radioshear.shear.fields.ROW_COLUMNS` (one row per galaxy image), ``shard_fields``
+and its timings ``t_setup, t_render, t_image, t_measure, t_total`` (wall seconds) and
+``t_cpu`` (CPU seconds).  A killed run resumes by skipping complete shards; rerunning with
+more ``--fields`` (everything else the same) adds shards and keeps the finished ones (with
+fewer it uses the first ones).  The manifest holds the method's *resolved* options (e.g.
+the population calibration SuperCALS loaded), so a run is never resumed with a method
+that has changed under it.  ``shear.json`` is computed
 from all shards, sorted by (field, unit, member, sign), with bootstraps from fixed seeds and
 no timings or paths in it, so it is byte-identical for any ``workers`` and after a resume.
 ducc0 and scipy.fft run single-threaded in each worker; parallelism is across shards.
@@ -136,11 +141,13 @@ def _shard_ok(path: Path, fields: list, n_rows: int) -> bool:
         return False
 
 
-def load_rows(out, *, with_timing: bool = False):
-    """All per-image rows under ``out/shards``, sorted by (field, unit, member, sign)."""
+def load_rows(out, *, with_timing: bool = False, paths=None):
+    """Per-image rows of ``paths`` (default: every shard under ``out/shards``), sorted by
+    (field, unit, member, sign); with ``with_timing`` also the shards' summed timings."""
     from ..shear.fields import ROW_COLUMNS
 
-    paths = sorted((Path(out) / "shards").glob("shard-*.npz"))
+    if paths is None:
+        paths = sorted((Path(out) / "shards").glob("shard-*.npz"))
     if not paths:
         raise DatasetError(f"shear run {out}: no shards")
     parts, timing = [], {}
@@ -334,7 +341,9 @@ def run_shear(*, method: str, n_fields: int, per_field: int, out, seed: int = 0,
             old = json.loads(mpath.read_text("utf-8"))
         except ValueError:
             old = {}
-        if old != _clean(manifest):
+        same = {k: v for k, v in old.items() if k != "n_fields"} == \
+            {k: v for k, v in _clean(manifest).items() if k != "n_fields"}
+        if not same:  # a different n_fields only adds (or leaves out) whole shards
             if not overwrite:
                 raise DatasetError(f"shear run {root}: exists with different parameters; "
                                    "choose another --out or pass --overwrite")
@@ -347,22 +356,23 @@ def run_shear(*, method: str, n_fields: int, per_field: int, out, seed: int = 0,
     root.mkdir(parents=True, exist_ok=True)
     _write_json(mpath, manifest)
 
-    tasks, n_shards = [], 0
+    tasks, paths = [], []
     for k, first in enumerate(range(0, n_fields, shard_size)):
         fields = list(range(first, min(first + shard_size, n_fields)))
-        n_shards += 1
         path = root / "shards" / f"shard-{k:05d}.npz"
+        paths.append(path)
         if path.exists() and _shard_ok(path, fields, len(fields) * per_field * n_signs):
             continue
         tasks.append((str(root), k, fields, int(seed), cfg.to_dict(), method, method_options,
                       int(per_field), int(ring), protocol, float(shear_max)))
+    n_shards = len(paths)
     log.info("%d of %d shards to run", len(tasks), n_shards)
     local_cluster = scheduler is None and workers > 1
     with _local_worker_environ() if local_cluster else contextlib.nullcontext():
         run_tasks(_shear_shard_task, tasks, workers=workers, scheduler=scheduler,
                   progress=progress, total=n_shards, done=n_shards - len(tasks),
                   desc="shear", unit="shard")
-    rows, timing = load_rows(root, with_timing=True)
+    rows, timing = load_rows(root, with_timing=True, paths=paths)
     doc = summarise(rows, method=method, method_options=resolved,
                     protocol=protocol, ring=ring, per_field=per_field, n_fields=n_fields,
                     seed=seed, shear_max=shear_max, n_boot=n_boot, config=cfg.to_dict())

@@ -48,6 +48,12 @@ Errors
   redone) -- the "bootstrap over pairs".
 * ``*_err_ols``: the analytic OLS standard errors (from the scatter about the fit).
 
+The field bootstrap needs a few tens of fields: with ~10 some resamples hold only a few
+distinct shears and give wild slopes (its error is then much larger than the OLS one).
+When the response varies from field to field (each field has its own PSF), the field
+bootstrap includes that scatter and the unit bootstrap does not; ``M_err`` is the field
+bootstrap's.
+
 Selection curves
 ----------------
 ``M`` and ``C`` after a cut, recomputed with the same estimator, for four cut variables
