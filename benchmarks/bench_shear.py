@@ -2,22 +2,24 @@
 
 Each subcommand runs :func:`radioshear.pipeline.shear.run_shear` (resumable: rerunning a
 command reuses its finished shards) and prints a Markdown block for
-``benchmarks/RESULTS.md``.  The figures in RESULTS.md were made with::
+``benchmarks/RESULTS.md``.  The figures in RESULTS.md were made with (seed 2026)::
 
-    # M and C, sigma_M <= 2e-3, paired-noise protocol (selection curves in OUT/*.png)
-    .venv/bin/python benchmarks/bench_shear.py bias --method moments \\
-        --protocol paired-noise --fields 100 --per-field 200 --workers 2 --out runs/moments-pn
-    # the same galaxies' +γ images only, pairs protocol, for comparison
-    .venv/bin/python benchmarks/bench_shear.py bias --method moments \\
-        --protocol pairs --fields 100 --per-field 1000 --workers 2 --out runs/moments-pairs
-    # throughput of the image path + moments on one core (>= 1e5 galaxies)
-    taskset -c 0 .venv/bin/python benchmarks/bench_shear.py throughput \\
+    # M and C with sigma_M <= 2e-3, paired-noise protocol (selection curves in OUT/*.png)
+    taskset -c 1 .venv/bin/python benchmarks/bench_shear.py bias --method moments \
+        --protocol paired-noise --fields 100 --per-field 200 --out runs/moments-pn
+    .venv/bin/python benchmarks/bench_shear.py bias --method moments \
+        --protocol paired-noise --fields 400 --per-field 50 --out runs/moments-pn-400
+    .venv/bin/python benchmarks/bench_shear.py bias --method supercals \
+        --protocol paired-noise --fields 160 --per-field 100 --out runs/supercals-pn
+    # throughput of the image path + moments on one core, 1e5 galaxies; its shear.json is
+    # also the pairs-protocol M and C of moments
+    taskset -c 1 .venv/bin/python benchmarks/bench_shear.py throughput \
         --fields 100 --per-field 1000 --out runs/throughput
     # parallel efficiency, 1 worker (in process) against 2 Dask workers, same job
-    .venv/bin/python benchmarks/bench_shear.py efficiency --fields 8 --per-field 250 \\
-        --out runs/efficiency
+    .venv/bin/python benchmarks/bench_shear.py efficiency --fields 16 --per-field 250 \
+        --bootstrap 200 --out runs/efficiency
     # Markdown of finished runs
-    .venv/bin/python benchmarks/bench_shear.py markdown runs/moments-pn runs/moments-pairs
+    .venv/bin/python benchmarks/bench_shear.py markdown runs/moments-pn runs/supercals-pn
 
 Everything runs single-threaded per worker (ducc0 ``nthreads=1``, scipy.fft ``workers=1``;
 the BLAS/OpenMP thread variables are set to 1 below).  Timings depend on what else runs on
