@@ -53,8 +53,6 @@ class Instrument:
     """Everything about the telescope that does not depend on the pointing."""
 
     config: TelescopeConfig
-    enu_m: np.ndarray
-    lat_rad: float
     ant1: np.ndarray  # (n_baselines,)
     ant2: np.ndarray
     sigma_baseline: np.ndarray  # (n_baselines,), Jy on Re and Im
@@ -91,7 +89,7 @@ def instrument(cfg: TelescopeConfig) -> Instrument:
     xyz = baseline_xyz(layout.enu_m, lat, ant1, ant2)
     for a in (ant1, ant2, sigma, t, ha, xyz):
         a.setflags(write=False)
-    return Instrument(config=cfg, enu_m=layout.enu_m, lat_rad=lat, ant1=ant1, ant2=ant2,
+    return Instrument(config=cfg, ant1=ant1, ant2=ant2,
                       sigma_baseline=sigma, time_s=t, ha_rad=ha,
                       freq_hz=cfg.channel_frequencies_hz(), xyz_m=xyz)
 

@@ -7,7 +7,56 @@ tasks whose output exists.
 
 from __future__ import annotations
 
-__all__ = ["run_tasks"]
+import contextlib
+import json
+import os
+from pathlib import Path
+
+__all__ = ["run_tasks", "local_worker_environ", "manifest_matches"]
+
+
+def manifest_matches(path, manifest: dict, *, ignore=()) -> bool:
+    """Whether the JSON manifest at ``path`` equals ``manifest`` except for keys ``ignore``
+    (an unreadable file matches nothing): the resume test of every sharded run."""
+    try:
+        old = json.loads(Path(path).read_text("utf-8"))
+    except (OSError, ValueError):
+        return False
+    drop = set(ignore)
+    return ({k: v for k, v in old.items() if k not in drop}
+            == {k: v for k, v in manifest.items() if k not in drop})
+
+
+@contextlib.contextmanager
+def local_worker_environ():
+    """Start local Dask workers without Dask's ``MALLOC_TRIM_THRESHOLD_=65536``.
+
+    With that variable glibc stops adapting its mmap threshold, so every array above 128 kB
+    (each galaxy's 2N x 2N FFT buffers, noise tiles) is a fresh mmap with page faults: it
+    cost 26 % more CPU per galaxy image here (10.9 -> 13.7 ms, moments, the same job in one
+    process with and without the variable).  Dask sets it through its config and, once a
+    local cluster has started, in this process's ``os.environ`` (which later clusters
+    inherit); both are undone for the workers this run starts, and restored afterwards.
+    A value set to something else by the user is left alone.
+    """
+    import dask
+    import distributed  # noqa: F401 - registers the distributed.* config
+
+    name = "MALLOC_TRIM_THRESHOLD_"
+    default = dask.config.get(f"distributed.nanny.pre-spawn-environ.{name}", default=None)
+    saved = os.environ.get(name)
+    if saved is not None and default is not None and saved == str(default):
+        del os.environ[name]
+    try:
+        # None unsets a variable (distributed.nanny._get_env_variables)
+        with dask.config.set({f"distributed.nanny.pre-spawn-environ.{name}": None}):
+            yield
+    finally:
+        if saved is not None:
+            os.environ[name] = saved
+        else:
+            os.environ.pop(name, None)
+
 
 
 def run_tasks(fn, tasks, *, workers: int = 1, scheduler: str | None = None,
@@ -36,8 +85,9 @@ def run_tasks(fn, tasks, *, workers: int = 1, scheduler: str | None = None,
         if scheduler is not None:
             client = Client(scheduler)
         else:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
+            with local_worker_environ():
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
+                                       processes=True, dashboard_address=None)
             client = Client(cluster)
         try:
             futures = [client.submit(fn, *t, pure=False) for t in tasks]

@@ -46,7 +46,6 @@ ducc0 and scipy.fft run single-threaded in each worker; parallelism is across sh
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import math
@@ -59,7 +58,8 @@ import numpy as np
 
 from ..config import SimulationConfig
 from ..errors import ConfigError, DatasetError
-from .executor import run_tasks
+from .executor import local_worker_environ as _local_worker_environ  # noqa: F401
+from .executor import manifest_matches, run_tasks
 
 __all__ = ["run_shear", "shear_shard", "load_rows", "summarise"]
 
@@ -95,37 +95,6 @@ def shear_shard(root: str, k: int, fields: list, seed: int, config: dict, method
                  **{f"t_{key}": np.float64(v) for key, v in timing.items()}, **rows)
     os.replace(tmp, out)
     return k
-
-
-@contextlib.contextmanager
-def _local_worker_environ():
-    """Start local Dask workers without Dask's ``MALLOC_TRIM_THRESHOLD_=65536``.
-
-    With that variable glibc stops adapting its mmap threshold, so every array above 128 kB
-    (each galaxy's 2N x 2N FFT buffers, noise tiles) is a fresh mmap with page faults: it
-    cost 26 % more CPU per galaxy image here (10.9 -> 13.7 ms, moments, the same job in one
-    process with and without the variable).  Dask sets it through its config and, once a
-    local cluster has started, in this process's ``os.environ`` (which later clusters
-    inherit); both are undone for the workers this run starts, and restored afterwards.
-    A value set to something else by the user is left alone.
-    """
-    import dask
-    import distributed  # noqa: F401 - registers the distributed.* config
-
-    name = "MALLOC_TRIM_THRESHOLD_"
-    default = dask.config.get(f"distributed.nanny.pre-spawn-environ.{name}", default=None)
-    saved = os.environ.get(name)
-    if saved is not None and default is not None and saved == str(default):
-        del os.environ[name]
-    try:
-        # None unsets a variable (distributed.nanny._get_env_variables)
-        with dask.config.set({f"distributed.nanny.pre-spawn-environ.{name}": None}):
-            yield
-    finally:
-        if saved is not None:
-            os.environ[name] = saved
-        else:
-            os.environ.pop(name, None)
 
 
 def _shear_shard_task(*args):
@@ -337,12 +306,7 @@ def run_shear(*, method: str, n_fields: int, per_field: int, out, seed: int = 0,
                 "shard_size": int(shard_size), "config": cfg.to_dict()}
     mpath = root / "manifest.json"
     if mpath.exists():
-        try:
-            old = json.loads(mpath.read_text("utf-8"))
-        except ValueError:
-            old = {}
-        same = {k: v for k, v in old.items() if k != "n_fields"} == \
-            {k: v for k, v in _clean(manifest).items() if k != "n_fields"}
+        same = manifest_matches(mpath, _clean(manifest), ignore=("n_fields",))
         if not same:  # a different n_fields only adds (or leaves out) whole shards
             if not overwrite:
                 raise DatasetError(f"shear run {root}: exists with different parameters; "
@@ -367,11 +331,9 @@ def run_shear(*, method: str, n_fields: int, per_field: int, out, seed: int = 0,
                       int(per_field), int(ring), protocol, float(shear_max)))
     n_shards = len(paths)
     log.info("%d of %d shards to run", len(tasks), n_shards)
-    local_cluster = scheduler is None and workers > 1
-    with _local_worker_environ() if local_cluster else contextlib.nullcontext():
-        run_tasks(_shear_shard_task, tasks, workers=workers, scheduler=scheduler,
-                  progress=progress, total=n_shards, done=n_shards - len(tasks),
-                  desc="shear", unit="shard")
+    run_tasks(_shear_shard_task, tasks, workers=workers, scheduler=scheduler,
+              progress=progress, total=n_shards, done=n_shards - len(tasks),
+              desc="shear", unit="shard")
     rows, timing = load_rows(root, with_timing=True, paths=paths)
     doc = summarise(rows, method=method, method_options=resolved,
                     protocol=protocol, ring=ring, per_field=per_field, n_fields=n_fields,

@@ -21,7 +21,7 @@ from pathlib import Path
 from ..config import SimulationConfig
 from ..errors import ConfigError, DatasetError
 from ..io.dataset import FORMAT_NAME, FORMAT_VERSION, Dataset, DatasetWriter, write_catalogue_fits
-from .executor import run_tasks
+from .executor import manifest_matches, run_tasks
 
 __all__ = ["simulate_dataset", "simulate_shard"]
 
@@ -121,12 +121,7 @@ def simulate_dataset(out, *, n: int, seed: int, config: SimulationConfig | None 
     manifest = _manifest(n, seed, shard_size, cfg, path, store_visibilities, complete=False)
     mpath = root / "manifest.json"
     if mpath.exists():
-        try:
-            old = json.loads(mpath.read_text("utf-8"))
-        except ValueError:
-            old = {}
-        same = {k: v for k, v in old.items() if k not in ("complete", "radioshear_version")} \
-            == {k: v for k, v in manifest.items() if k not in ("complete", "radioshear_version")}
+        same = manifest_matches(mpath, manifest, ignore=("complete", "radioshear_version"))
         if not same and not overwrite:
             raise DatasetError(f"dataset {root}: exists with different parameters; choose "
                                "another --out or pass --overwrite")
@@ -135,7 +130,7 @@ def simulate_dataset(out, *, n: int, seed: int, config: SimulationConfig | None 
 
             shutil.rmtree(root / "shards", ignore_errors=True)
             (root / "catalogue.fits").unlink(missing_ok=True)
-        elif old.get("complete"):
+        elif json.loads(mpath.read_text("utf-8")).get("complete"):
             log.info("dataset %s is already complete", root)
             return Dataset(root)
     elif root.exists() and any(root.iterdir()) and not overwrite:
