@@ -88,6 +88,8 @@ class ShapeMethod:
 
     name = "base"
     needs_visibilities = False
+    #: How many observations :meth:`measure_many` profits from at once (1: no batching).
+    batch_size = 1
 
     def measure(self, obs) -> ShapeResult:
         """Measure one source; never raises for a bad source, returns a flagged result."""
@@ -109,6 +111,14 @@ class ShapeMethod:
             return dataclasses.replace(res, flag=int(Flag.MEASUREMENT_FAILED), weight=0.0,
                                        seconds=dt)
         return dataclasses.replace(res, seconds=dt)
+
+    def measure_many(self, observations) -> list[ShapeResult]:
+        """Measure several sources; the same results as :meth:`measure` on each.
+
+        Methods that batch (``batch_size > 1``) override it; ``seconds`` is then each
+        source's share of the batch's wall time.
+        """
+        return [self.measure(obs) for obs in observations]
 
     def _check(self, obs) -> str | None:
         d = getattr(obs, "dirty", None)

@@ -53,23 +53,29 @@ def measure_chunk(data: str, method: str, options: dict, indices: list, out: str
     rows = {k: [] for k in _COLUMNS}
     extras: dict[str, list] = {}
     names = []
-    for n_done, i in enumerate(indices):
-        obs = ds.observation(i, visibilities=m.needs_visibilities)
-        res = m.measure(obs)
-        cat = obs.catalogue
-        vals = {"index": i, "e1_true": cat["g1"], "e2_true": cat["g2"], "e1": res.e1,
-                "e2": res.e2, "e1_err": res.e1_err, "e2_err": res.e2_err, "weight": res.weight,
-                "flag": res.flag, "seconds": res.seconds, "snr": cat["snr"],
-                "flux_jy": cat["flux_jy"], "hlr_arcsec": cat["hlr_arcsec"],
-                "sersic_n": cat["sersic_n"]}
-        for k in _COLUMNS:
-            rows[k].append(vals[k])
-        for k, v in res.extra.items():
-            extras.setdefault(k, [np.nan] * n_done).append(float(v))
-        for v in extras.values():
-            if len(v) < n_done + 1:
-                v.append(np.nan)
-        names.append(flag_names(res.flag))
+    step = max(1, int(getattr(m, "batch_size", 1))) if not m.needs_visibilities else 1
+    n_done = 0
+    for start in range(0, len(indices), step):
+        group = indices[start:start + step]
+        observations = [ds.observation(i, visibilities=m.needs_visibilities) for i in group]
+        for i, obs, res in zip(group, observations, m.measure_many(observations),
+                               strict=True):
+            cat = obs.catalogue
+            vals = {"index": i, "e1_true": cat["g1"], "e2_true": cat["g2"], "e1": res.e1,
+                    "e2": res.e2, "e1_err": res.e1_err, "e2_err": res.e2_err,
+                    "weight": res.weight, "flag": res.flag, "seconds": res.seconds,
+                    "snr": cat["snr"], "flux_jy": cat["flux_jy"],
+                    "hlr_arcsec": cat["hlr_arcsec"], "sersic_n": cat["sersic_n"]}
+            for k in _COLUMNS:
+                rows[k].append(vals[k])
+            for k, v in res.extra.items():
+                extras.setdefault(k, [np.nan] * n_done).append(float(v))
+            n_done += 1
+            for v in extras.values():
+                if len(v) < n_done:
+                    v.append(np.nan)
+            names.append(flag_names(res.flag))
+        del observations
     t = Table({k: np.asarray(v) for k, v in rows.items()})
     t["flag_name"] = names
     for k, v in extras.items():

@@ -12,27 +12,15 @@ from __future__ import annotations
 import datetime
 import json
 import os
-import subprocess
 from pathlib import Path
 
 import numpy as np
 
+from ..provenance import git_revision as _git_revision
+
 __all__ = ["calibrate_supercals", "CALIBRATION_FORMAT"]
 
 CALIBRATION_FORMAT = 1
-
-
-def _git_revision() -> str:
-    try:
-        res = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                             timeout=10, cwd=Path(__file__).parent)
-        rev = res.stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=10,
-                               cwd=Path(__file__).parent).stdout.strip()
-        return (rev + ("+dirty" if dirty else "")) if rev else "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
 
 
 def calibrate_supercals(*, out, data=None, simulate=None, seed=999, work="calibration-work",

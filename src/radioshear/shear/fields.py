@@ -312,6 +312,21 @@ def simulate_field(field: int, *, seed: int, cfg: SimulationConfig, method, per_
     rows = {k: [] for k in ROW_COLUMNS}
     t["setup"] += time.perf_counter() - t0
     n_signs = len(signs)
+    # image methods that measure in batches (DeepShape) get up to batch_size images at once
+    batch = 1 if method.needs_visibilities else max(1, int(getattr(method, "batch_size", 1)))
+    pending: list = []
+
+    def flush():
+        t3 = time.perf_counter()
+        results = method.measure_many([obs for obs, _ in pending])
+        t["measure"] += time.perf_counter() - t3
+        for (_, vals), res in zip(pending, results, strict=True):
+            vals.update(e1=res.e1, e2=res.e2, weight=res.weight, flag=res.flag,
+                        seconds=res.seconds)
+            for key in ROW_COLUMNS:
+                rows[key].append(vals[key])
+        pending.clear()
+
     for unit in range(per_field // ring):
         gal = draw_galaxy(streams["galaxies"], cfg.population)
         gal = dataclasses.replace(gal, ra_rad=ra, dec_rad=dec)
@@ -333,19 +348,18 @@ def simulate_field(field: int, *, seed: int, cfg: SimulationConfig, method, per_
                 cat["snr"] = snr
                 cat["noise_rms"] = imager.noise_rms
                 t3 = time.perf_counter()
-                res = method.measure(obs)
-                t4 = time.perf_counter()
                 t["render"] += t2 - t1
                 t["image"] += t3 - t2
-                t["measure"] += t4 - t3
-                vals = {"field": field, "unit": unit, "member": member, "sign": s,
-                        "gamma1": gamma[0], "gamma2": gamma[1], "e1": res.e1, "e2": res.e2,
-                        "weight": res.weight, "flag": res.flag, "flux_jy": g.flux_jy,
-                        "hlr_arcsec": g.hlr_arcsec, "sersic_n": g.sersic_n, "g1_int": g.g1,
-                        "g2_int": g.g2, "e_int": math.hypot(g.g1, g.g2), "snr": snr,
-                        "dec_rad": dec, "seconds": res.seconds}
-                for key in ROW_COLUMNS:
-                    rows[key].append(vals[key])
+                pending.append((obs, {
+                    "field": field, "unit": unit, "member": member, "sign": s,
+                    "gamma1": gamma[0], "gamma2": gamma[1], "flux_jy": g.flux_jy,
+                    "hlr_arcsec": g.hlr_arcsec, "sersic_n": g.sersic_n, "g1_int": g.g1,
+                    "g2_int": g.g2, "e_int": math.hypot(g.g1, g.g2), "snr": snr,
+                    "dec_rad": dec}))
+                if len(pending) >= batch:
+                    flush()
+    if pending:
+        flush()
     if timing is not None:
         for key, v in t.items():
             timing[key] = timing.get(key, 0.0) + v
