@@ -22,7 +22,13 @@ from radioshear.observation import Observation, Visibilities, instrument, observ
 #: visibilities with the exact model of a pixelised exponential (pixel window and nearest
 #: aliases) by maximum likelihood: noiseless it recovers g to ~1e-4; 1 % allows for the
 #: aliases it drops and GalSim's rendering accuracy.
-RTOL = {"moments": 0.35, "supercals": 0.05, "lensfit": 0.01}
+#: deepshape is a regression trained on noisy sources of the reference configuration (8 h
+#: tracks).  A noise-free input is measured at the brightest SNR of its training set
+#: (``max_peak_snr``, ≈ 160σ peak), where its validation RMSE per component is 0.03-0.05;
+#: the battery's PSF is a 1 h track it never saw, and its estimate is a posterior mean
+#: (it shrinks).  25 % (|Δe| < 0.056) is that noise level, not a noise-free promise.
+RTOL = {"moments": 0.35, "supercals": 0.05, "lensfit": 0.01, "deepshape": 0.25}
+
 OPTIONS = {"supercals": {"population": "none"}}
 G = (0.2, -0.1)
 

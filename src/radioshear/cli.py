@@ -86,6 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--no-progress", action="store_true")
     b.add_argument("--supercals-population", default="default",
                    help="SuperCALS population calibration: default, none or a JSON file")
+    b.add_argument("--model", help="DeepShape model directory (default: the shipped model)")
 
     c = sub.add_parser("calibrate", help="fit SuperCALS' population-level calibration")
     c.add_argument("method", choices=("supercals",))
@@ -100,6 +101,10 @@ def build_parser() -> argparse.ArgumentParser:
     from .shear_cli import add_parser as add_shear_parser
 
     add_shear_parser(sub)
+
+    from .train_cli import add_parser as add_train_parser
+
+    add_train_parser(sub)
 
     i = sub.add_parser("info", help="summarise a dataset")
     i.add_argument("data")
@@ -188,7 +193,8 @@ def _cmd_bench(a):
     summary = run_bench(data=a.data, methods=methods, out=a.out, n=a.n, simulate=a.simulate,
                         seed=a.seed, config=load_config(a.config), workers=a.workers,
                         scheduler=a.scheduler, progress=not a.no_progress,
-                        method_options={"supercals": {"population": a.supercals_population}})
+                        method_options={"supercals": {"population": a.supercals_population},
+                                        "deepshape": {"model": a.model}})
     print((Path(a.out) / "table1.md").read_text(), end="")
     print(f"wrote {Path(a.out) / 'bench.json'}, table1.md, fig4_residuals.png, "
           f"sources_<method>.fits ({summary['n_sources']} sources)")
@@ -236,10 +242,16 @@ def _cmd_shear(a):
     return run(a)
 
 
+def _cmd_train(a):
+    from .train_cli import run
+
+    return run(a)
+
+
 COMMANDS = {"simulate": _cmd_simulate, "export-ms": _cmd_export_ms,
             "export-fits": _cmd_export_fits, "plot": _cmd_plot, "info": _cmd_info,
             "demo": _cmd_demo, "bench": _cmd_bench, "calibrate": _cmd_calibrate,
-            "shear": _cmd_shear}
+            "shear": _cmd_shear, "train": _cmd_train}
 
 
 def main(argv: list[str] | None = None) -> int:

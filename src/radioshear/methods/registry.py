@@ -17,6 +17,7 @@ _BUILTIN = {
     "moments": "radioshear.methods.moments:MomentsMethod",
     "supercals": "radioshear.methods.supercals:SuperCALS",
     "lensfit": "radioshear.methods.lensfit:LensFit",
+    "deepshape": "radioshear.methods.deepshape:DeepShape",
 }
 _REGISTERED: dict[str, type] = {}
 

@@ -85,9 +85,11 @@ def run_tasks(fn, tasks, *, workers: int = 1, scheduler: str | None = None,
         if scheduler is not None:
             client = Client(scheduler)
         else:
+            # ":0": the scheduler's HTTP server on a free port, so that two local
+            # clusters on one machine never collide on 8787
             with local_worker_environ():
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
-                                       processes=True, dashboard_address=None)
+                                       processes=True, dashboard_address=":0")
             client = Client(cluster)
         try:
             futures = [client.submit(fn, *t, pure=False) for t in tasks]

@@ -1,0 +1,231 @@
+r"""DeepShape's networks: DRUNet denoiser, E(2)-equivariant encoders, PSF autoencoder,
+shape network.
+
+Equivariance and the ellipticity
+--------------------------------
+The galaxy branch is an e2cnn steerable CNN on the group C8 of rotations by multiples
+of 45° (``gspaces.Rot2dOnR2(8)``): regular-representation feature fields, stride-2
+convolutions on odd image sides (65 → 33 → 17 → 9 → 5, so that a 90° rotation of the
+array is a rotation about the galaxy's pixel and every layer commutes with it exactly).
+Equivariance is exact for multiples of 90° only: 45° rotations are not symmetries of the
+pixel grid, and the 3×3 filters and strides break them (by tens of per cent with random
+weights; training on all orientations of the galaxies teaches the rest),
+and a last convolution to ``n_scalar`` invariant fields and ``n_spin2`` fields of the
+frequency-2 irrep, averaged over the image.  The scalars do not change under a rotation
+by φ; each spin-2 vector ``v = (v1, v2)`` turns by ``2φ``, as an ellipticity does
+(:mod:`radioshear.conventions`).  The PSF encoder has the same structure.
+
+The head is "concatenate and dense" made equivariant: a dense network of the rotation
+invariants -- the scalars of both branches, the norms of every spin-2 vector, and the
+real and imaginary parts of ``v_gal,i · conj(v_psf,j)`` (relative orientations of galaxy
+and PSF) -- gives coefficients ``a_k, b_k``, and
+
+.. math::  \hat e = \sum_k a_k v_k + b_k J v_k, \qquad J (v_1, v_2) = (-v_2, v_1),
+
+over the spin-2 vectors of both branches.  ``\hat e`` is then exactly equivariant: a 90°
+rotation of the image *and* the PSF maps ``\hat e`` to ``-\hat e`` (tested), whatever
+the weights.  The PSF vectors let the head remove PSF leakage (an additive term along
+the PSF's ellipticity), the invariants let it calibrate the response.
+
+Handedness: e2cnn's frequency-2 irrep turns counter-clockwise in its own frame, which
+is our ``(e1, e2)`` frame with the second component mirrored (arrays are ``[iy, ix]``
+with +y up in radioshear but down in e2cnn's image frame).  :data:`E2CNN_HANDEDNESS`
+(checked by a test on rendered galaxies) converts.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+from ..errors import ConfigError
+from . import require_torch
+
+torch = require_torch()
+nn = torch.nn
+
+__all__ = ["EquivariantEncoder", "Denoiser", "PSFAutoencoder", "ShapeNet", "build",
+           "shape_inputs", "E2CNN_HANDEDNESS", "GROUP_ORDER"]
+
+#: Rotations of the steerable CNNs: C8 (multiples of 45°); 90° multiples are exact on
+#: the pixel grid.
+GROUP_ORDER = 8
+#: Sign applied to the second component of e2cnn's frequency-2 vectors to express them
+#: in radioshear's ``(e1, e2)`` convention (see the module docstring).
+E2CNN_HANDEDNESS = -1.0
+
+
+class EquivariantEncoder(nn.Module):
+    """C8-steerable CNN: (B, 1, S, S) image → invariant scalars and spin-2 vectors.
+
+    Parameters
+    ----------
+    width : int
+        Regular fields of the first layer (each is ``GROUP_ORDER`` channels); doubled at
+        the first and third stride-2 layers.
+    n_scalar, n_spin2 : int
+        Outputs: rotation-invariant scalars and spin-2 vectors.
+    n_down : int
+        Stride-2 layers (input side ``S = 2^n_down · m + 1``).
+    """
+
+    def __init__(self, width: int = 4, n_scalar: int = 16, n_spin2: int = 8,
+                 n_down: int = 4):
+        super().__init__()
+        with warnings.catch_warnings():
+            # e2cnn 0.2.3 indexes with uint8 masks when it builds its bases (harmless)
+            warnings.filterwarnings("ignore", message="indexing with dtype torch.uint8")
+            self._build(width, n_scalar, n_spin2, n_down)
+
+    def _build(self, width, n_scalar, n_spin2, n_down):
+        from e2cnn import gspaces
+        from e2cnn import nn as enn
+
+        g = gspaces.Rot2dOnR2(N=GROUP_ORDER)
+        self.in_type = enn.FieldType(g, [g.trivial_repr])
+        layers, cur = [], self.in_type
+        widths = [width] + [width * (2 ** ((i + 1) // 2)) for i in range(n_down)]
+        for i, w in enumerate(widths):
+            out = enn.FieldType(g, w * [g.regular_repr])
+            k, pad, stride = (5, 2, 1) if i == 0 else (3, 1, 2)
+            layers += [enn.R2Conv(cur, out, k, padding=pad, stride=stride),
+                       enn.InnerBatchNorm(out), enn.ReLU(out)]
+            cur = out
+        self.out_type = enn.FieldType(g, n_scalar * [g.trivial_repr] +
+                                      n_spin2 * [g.irrep(2)])
+        layers.append(enn.R2Conv(cur, self.out_type, 3, padding=1))
+        self.body = enn.SequentialModule(*layers)
+        self.n_scalar, self.n_spin2 = n_scalar, n_spin2
+        self._enn = enn
+
+    def forward(self, x):
+        """Returns ``scalars (B, n_scalar)`` and ``spin2 (B, n_spin2, 2)`` in (e1, e2)."""
+        y = self.body(self._enn.GeometricTensor(x, self.in_type)).tensor.mean(dim=(2, 3))
+        s = y[:, :self.n_scalar]
+        v = y[:, self.n_scalar:].reshape(len(y), self.n_spin2, 2)
+        v = torch.stack((v[..., 0], E2CNN_HANDEDNESS * v[..., 1]), dim=-1)
+        return s, v
+
+
+class Denoiser(nn.Module):
+    """deepinv's DRUNet conditioned on the noise level, on images in σ units.
+
+    The network sees ``x / scale`` and ``σ / scale`` (``scale`` brings the galaxies'
+    σ-unit pixel values, up to ~50, to order one) and its output is scaled back.
+    """
+
+    def __init__(self, nc=(16, 32, 64, 128), nb: int = 1, scale: float = 10.0):
+        super().__init__()
+        from deepinv.models import DRUNet
+
+        self.net = DRUNet(in_channels=1, out_channels=1, nc=tuple(nc), nb=int(nb),
+                          pretrained=None, device="cpu")
+        self.scale = float(scale)
+
+    def forward(self, x, sigma):
+        """``x`` (B, 1, H, W) σ units, ``sigma`` (B,) noise level in σ units."""
+        s = self.scale
+        return self.net(x / s, sigma / s) * s
+
+
+class PSFAutoencoder(nn.Module):
+    """PSF autoencoder: equivariant encoder to a small latent, dense decoder.
+
+    The latent ``ζ`` is ``n_scalar`` invariants and ``n_spin2`` spin-2 vectors of the
+    65×65 PSF crop; the decoder (dense, not equivariant) maps it back to the central
+    ``side``×``side`` pixels (33: the main lobe and first sidelobes, where the PSF acts on
+    the galaxies; a full 65² output layer alone would weigh 4 MB).
+    """
+
+    def __init__(self, width: int = 4, n_scalar: int = 8, n_spin2: int = 4,
+                 hidden: int = 256, side: int = 33):
+        super().__init__()
+        self.encoder = EquivariantEncoder(width, n_scalar, n_spin2)
+        self.side = int(side)
+        self.decoder = nn.Sequential(nn.Linear(n_scalar + 2 * n_spin2, hidden), nn.ReLU(),
+                                     nn.Linear(hidden, hidden), nn.ReLU(),
+                                     nn.Linear(hidden, self.side * self.side))
+
+    def encode(self, psf):
+        return self.encoder(psf)
+
+    def forward(self, psf):
+        s, v = self.encoder(psf)
+        z = torch.cat((s, v.flatten(1)), dim=1)
+        return self.decoder(z).view(-1, 1, self.side, self.side)
+
+
+class ShapeNet(nn.Module):
+    """Reconstruction + PSF → ellipticity (reduced shear g, radioshear's convention).
+
+    Parameters
+    ----------
+    psf_encoder : EquivariantEncoder
+        The encoder of a trained :class:`PSFAutoencoder` (frozen: not a parameter of the
+        shape network's optimiser, kept in eval mode).
+    width, n_scalar, n_spin2 : int
+        Galaxy branch.
+    hidden : int
+        Width of the head's dense layers.
+    n_extra : int
+        Extra invariants (the reconstruction's log peak and asinh flux, σ units).
+    """
+
+    def __init__(self, psf_encoder: EquivariantEncoder, width: int = 4, n_scalar: int = 16,
+                 n_spin2: int = 8, hidden: int = 128, n_extra: int = 2):
+        super().__init__()
+        self.galaxy = EquivariantEncoder(width, n_scalar, n_spin2)
+        self.psf = psf_encoder
+        for p in self.psf.parameters():
+            p.requires_grad_(False)
+        ps, pv = psf_encoder.n_scalar, psf_encoder.n_spin2
+        self.n_vec = n_spin2 + pv
+        n_inv = n_scalar + ps + self.n_vec + 2 * n_spin2 * pv + n_extra
+        self.head = nn.Sequential(nn.LayerNorm(n_inv), nn.Linear(n_inv, hidden), nn.ReLU(),
+                                  nn.Linear(hidden, hidden), nn.ReLU(),
+                                  nn.Linear(hidden, 2 * self.n_vec))
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        self.psf.eval()  # frozen statistics as well as weights
+        return self
+
+    def forward(self, image, psf, extra):
+        """``image`` (B, 1, 65, 65) normalised reconstruction, ``psf`` (B, 1, 65, 65),
+        ``extra`` (B, n_extra) → ``e`` (B, 2)."""
+        sg, vg = self.galaxy(image)
+        with torch.no_grad():
+            sp, vp = self.psf(psf)
+        # relative orientation of every galaxy vector to every PSF vector (invariant)
+        re = torch.einsum("bic,bjc->bij", vg, vp)
+        im = vg[:, :, None, 1] * vp[:, None, :, 0] - vg[:, :, None, 0] * vp[:, None, :, 1]
+        v = torch.cat((vg, vp), dim=1)
+        inv = torch.cat((sg, sp, v.norm(dim=-1), re.flatten(1), im.flatten(1), extra), 1)
+        ab = self.head(inv).view(-1, 2, self.n_vec)
+        jv = torch.stack((-v[..., 1], v[..., 0]), dim=-1)
+        return (ab[:, 0, :, None] * v + ab[:, 1, :, None] * jv).sum(dim=1)
+
+
+def build(kind: str, arch: dict, psf_encoder=None):
+    """A network of ``kind`` (``denoiser``, ``psf-encoder``, ``shape-net``) from ``arch``."""
+    if kind == "denoiser":
+        return Denoiser(**arch)
+    if kind == "psf-encoder":
+        return PSFAutoencoder(**arch)
+    if kind == "shape-net":
+        if psf_encoder is None:
+            raise ConfigError("psf_encoder", None, "the trained PSF encoder")
+        return ShapeNet(psf_encoder, **arch)
+    raise ConfigError("kind", kind, "denoiser, psf-encoder or shape-net")
+
+
+def shape_inputs(image):
+    """Shape-network inputs from reconstructions ``image`` (B, 65, 65), σ units.
+
+    Returns the image divided by its peak, (B, 1, 65, 65), and the extra invariants
+    ``(log peak, asinh(flux / 10))``, (B, 2).  A non-positive peak is clipped to 1e-6
+    (the caller flags such sources).
+    """
+    peak = image.amax(dim=(-2, -1)).clamp_min(1e-6)
+    flux = image.sum(dim=(-2, -1))
+    x = (image / peak[:, None, None])[:, None]
+    return x, torch.stack((torch.log(peak), torch.asinh(flux / 10.0)), dim=1)

@@ -1,0 +1,116 @@
+"""``radioshear train``: simulate DeepShape's training set and train its parts.
+
+The order (each step reads what the previous ones wrote into ``MODEL_DIR``)::
+
+    radioshear train data        --out TRAIN --pointings 250 --per-pointing 40 --seed 7
+    radioshear train denoiser    --data TRAIN --out MODEL_DIR
+    radioshear train psf-encoder --data TRAIN --out MODEL_DIR
+    radioshear train schedule    --data TRAIN --out MODEL_DIR    # HQS parameter search
+    radioshear train shape-net   --data TRAIN --out MODEL_DIR --stage noiseless
+    radioshear train shape-net   --data TRAIN --out MODEL_DIR --stage finetune
+
+Every step shows progress, checkpoints, resumes when run again with the same arguments,
+and uses the GPU when PyTorch sees one (``--device cpu`` forces the CPU).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+
+from .errors import ConfigError
+
+__all__ = ["add_parser", "run"]
+
+STEPS = ("data", "denoiser", "psf-encoder", "schedule", "shape-net")
+
+
+def _pos_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
+def add_parser(subparsers):
+    t = subparsers.add_parser("train", help="DeepShape: training set, denoiser, PSF "
+                              "encoder, HQS schedule, shape network")
+    t.add_argument("what", choices=STEPS, help="what to make")
+    t.add_argument("--data", help="training-set directory (from `radioshear train data`)")
+    t.add_argument("--out", required=True, help="training-set directory (data) or model "
+                   "directory (everything else)")
+    t.add_argument("--seed", type=int, default=None,
+                   help="seed of the training set (data, default 7) or of the training (0)")
+    t.add_argument("--config", help="TOML simulation configuration (data)")
+    t.add_argument("--pointings", type=_pos_int, default=250, help="data: pointings (250)")
+    t.add_argument("--per-pointing", type=_pos_int, default=40,
+                   help="data: galaxies per pointing (40)")
+    t.add_argument("--steps", type=_pos_int, help="optimiser steps")
+    t.add_argument("--batch", type=_pos_int, help="batch size")
+    t.add_argument("--lr", type=float, help="learning rate (cosine decay to lr/100)")
+    t.add_argument("--arch", help="JSON object of architecture arguments (denoiser, "
+                   "psf-encoder, shape-net noiseless stage), default "
+                   "radioshear.learn.training.DEFAULT_ARCH")
+    t.add_argument("--stage", choices=("noiseless", "finetune"), default="noiseless",
+                   help="shape-net: training stage (noiseless first, then finetune)")
+    t.add_argument("--init", default="shape-net-noiseless",
+                   choices=("shape-net-noiseless", "shape-net"),
+                   help="shape-net finetune: start from the noiseless stage (default) or "
+                        "continue from the current shape-net.pt")
+    t.add_argument("--n-val", type=_pos_int, default=200,
+                   help="schedule: validation galaxies scored per schedule (200)")
+    t.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
+    t.add_argument("--threads", type=_pos_int, help="torch CPU threads")
+    t.add_argument("--checkpoint-every", type=_pos_int, default=100)
+    t.add_argument("--no-progress", action="store_true")
+    return t
+
+
+def run(a) -> int:
+    command = "radioshear " + " ".join(shlex.quote(x) for x in sys.argv[1:])
+    progress = not a.no_progress
+    if a.what == "data":
+        from .config import load_config
+        from .learn.trainset import make_trainset
+
+        path = make_trainset(a.out, n_pointings=a.pointings, per_pointing=a.per_pointing,
+                             seed=7 if a.seed is None else a.seed,
+                             cfg=load_config(a.config), command=command, progress=progress)
+        print(f"wrote {path} ({a.pointings * a.per_pointing} galaxies)")
+        return 0
+    if not a.data:
+        raise ConfigError("--data", None, f"a training-set directory for `train {a.what}`")
+    from .learn import training
+
+    common = {"device": a.device, "threads": a.threads, "progress": progress,
+              "command": command}
+    if a.what == "schedule":
+        res = training.tune_schedule(a.data, a.out, n_val=a.n_val, **common)
+        print(json.dumps({"schedule": res["schedule"], "score": res["score"]}))
+        return 0
+    opts = {k: v for k, v in (("steps", a.steps), ("batch", a.batch), ("lr", a.lr))
+            if v is not None}
+    opts.update(common, seed=0 if a.seed is None else a.seed,
+                checkpoint_every=a.checkpoint_every)
+    if a.arch:
+        try:
+            arch = json.loads(a.arch)
+        except ValueError as exc:
+            raise ConfigError("--arch", a.arch, f"a JSON object ({exc})") from None
+        if not isinstance(arch, dict):
+            raise ConfigError("--arch", a.arch, "a JSON object")
+        opts["arch"] = {**training.DEFAULT_ARCH[a.what], **arch}
+    if a.what == "denoiser":
+        info = training.train_denoiser(a.data, a.out, **opts)
+    elif a.what == "psf-encoder":
+        info = training.train_psf_encoder(a.data, a.out, **opts)
+    else:
+        info = training.train_shape_net(a.data, a.out, stage=a.stage, init=a.init, **opts)
+    print(json.dumps({k: info[k] for k in ("steps", "seconds", "final_train_loss",
+                                            "final_val_loss")}))
+    return 0

@@ -1,0 +1,347 @@
+"""DeepShape: HQS against a direct solve, equivariance, training/resume, the shipped model."""
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("e2cnn")
+pytest.importorskip("deepinv")
+
+from radioshear.errors import ConfigError, DatasetError, Flag  # noqa: E402
+from radioshear.learn import hqs, training  # noqa: E402
+from radioshear.learn.modeldir import SHIPPED_MODEL, DeepShapeModel  # noqa: E402
+from radioshear.learn.networks import EquivariantEncoder, PSFAutoencoder, ShapeNet  # noqa: E402
+from radioshear.learn.trainset import TrainSet, crop_center, make_trainset  # noqa: E402
+
+TINY = {"denoiser": {"nc": [4, 8, 8, 8], "nb": 1, "scale": 10.0},
+        "psf-encoder": {"width": 1, "n_scalar": 2, "n_spin2": 1, "hidden": 8},
+        "shape-net": {"width": 1, "n_scalar": 2, "n_spin2": 2, "hidden": 8}}
+
+
+# --- HQS ---------------------------------------------------------------------------------
+def _circulant(psf):
+    """Dense matrix of circular convolution by ``psf`` (peak at [n/2, n/2]) on n×n."""
+    n = psf.shape[0]
+    k = np.fft.ifftshift(psf)
+    mat = np.empty((n * n, n * n))
+    for j in range(n * n):
+        e = np.zeros(n * n)
+        e[j] = 1.0
+        mat[:, j] = np.real(np.fft.ifft2(np.fft.fft2(e.reshape(n, n)) * np.fft.fft2(k))).ravel()
+    return mat
+
+
+def test_hqs_data_step_equals_the_direct_solve():
+    rng = np.random.default_rng(1)
+    n = 12
+    yy, xx = np.mgrid[0:n, 0:n] - n // 2
+    psf = np.exp(-(xx**2 + 2 * yy**2 + xx * yy) / 3.0)  # asymmetric: H is not symmetric
+    psf += 0.05 * rng.standard_normal((n, n))
+    psf[n // 2, n // 2] = 1.0
+    d = rng.standard_normal((n, n))
+    z = rng.standard_normal((n, n))
+    mu = 0.37
+    h = _circulant(psf)
+    direct = np.linalg.solve(h.T @ h + mu * np.eye(n * n), h.T @ d.ravel() + mu * z.ravel())
+    t = lambda a: torch.tensor(a[None], dtype=torch.float64)  # noqa: E731
+    got = hqs.data_step(torch.fft.rfft2(t(d)), hqs.psf_transfer(t(psf)), t(z), mu)
+    np.testing.assert_allclose(got[0].numpy().ravel(), direct, rtol=1e-9, atol=1e-10)
+
+
+def test_hqs_schedule_and_support():
+    s = hqs.HQSSchedule(n_iter=5, lam=0.2, sigma_max=4.0, sigma_min=0.5)
+    np.testing.assert_allclose(s.sigmas()[[0, -1]], [4.0, 0.5])
+    np.testing.assert_allclose(s.mus(), 0.2 / s.sigmas() ** 2)
+    with pytest.raises(ConfigError, match="hqs.sigma_min"):
+        hqs.HQSSchedule(sigma_min=5.0, sigma_max=1.0)
+    with pytest.raises(ConfigError, match="hqs.n_iter"):
+        hqs.HQSSchedule(n_iter=0)
+    seen = []
+
+    def identity(x, sigma):
+        seen.append(float(sigma[0]))
+        return x
+
+    d = torch.randn(3, 96, 96)
+    psf = torch.zeros(3, 96, 96)
+    psf[:, 48, 48] = 1.0
+    z = hqs.reconstruct(d, psf, identity, s)
+    assert z.shape == d.shape
+    np.testing.assert_allclose(seen, s.sigmas(), rtol=1e-6)
+    inside = torch.zeros(96, 96, dtype=bool)
+    inside[16:80, 16:80] = True
+    assert torch.all(z[:, ~inside] == 0)
+    # delta PSF + identity denoiser: z_{k+1} = (d + mu_k z_k) / (1 + mu_k) in the support
+    want = np.zeros(d[:, inside].shape)
+    for mu in s.mus():
+        want = (d[:, inside].numpy() + mu * want) / (1 + mu)
+    np.testing.assert_allclose(z[:, inside].numpy(), want, rtol=1e-5, atol=1e-5)
+
+
+# --- equivariance ------------------------------------------------------------------------
+def _rot(x, k=1):
+    return torch.rot90(x, k, dims=(-2, -1))
+
+
+def test_encoder_scalars_are_invariant_and_spin2_flips_under_90_degrees():
+    torch.manual_seed(0)
+    enc = EquivariantEncoder(width=1, n_scalar=3, n_spin2=2).eval()
+    x = torch.randn(2, 1, 65, 65)
+    with torch.no_grad():
+        s0, v0 = enc(x)
+        s1, v1 = enc(_rot(x))
+        s2, v2 = enc(_rot(x, 2))
+    torch.testing.assert_close(s1, s0, atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(v1, -v0, atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(v2, v0, atol=1e-5, rtol=1e-4)
+    assert v0.abs().max() > 1e-4
+
+
+def test_shape_net_rotating_image_and_psf_by_90_degrees_negates_e():
+    torch.manual_seed(1)
+    ae = PSFAutoencoder(width=1, n_scalar=2, n_spin2=1, hidden=8)
+    net = ShapeNet(ae.encoder, width=1, n_scalar=2, n_spin2=2, hidden=8).eval()
+    img, psf, extra = torch.randn(3, 1, 65, 65), torch.randn(3, 1, 65, 65), torch.randn(3, 2)
+    with torch.no_grad():
+        e0 = net(img, psf, extra)
+        e1 = net(_rot(img), _rot(psf), extra)
+    torch.testing.assert_close(e1, -e0, atol=1e-5, rtol=1e-4)
+    assert not any(p.requires_grad for p in net.psf.parameters())
+
+
+def test_head_rotates_e_with_the_spin2_features_at_any_angle():
+    """The head alone: rotate every galaxy and PSF spin-2 vector by 2α (a rotation of the
+    sky by α) and the output turns by 2α; a sign error in the handedness, in the relative
+    orientation terms or between branches would show here (not under 90°)."""
+
+    class Fixed(torch.nn.Module):
+        def __init__(self, s, v):
+            super().__init__()
+            self.s, self.v, self.n_scalar, self.n_spin2 = s, v, s.shape[1], v.shape[1]
+
+        def forward(self, x):
+            return self.s, self.v
+
+    torch.manual_seed(2)
+    sg, vg = torch.randn(4, 3), torch.randn(4, 2, 2)
+    sp, vp = torch.randn(4, 2), torch.randn(4, 1, 2)
+    net = ShapeNet(Fixed(sp, vp), width=1, n_scalar=3, n_spin2=2, hidden=8).eval()
+    dummy = torch.zeros(4, 1, 65, 65)
+    extra = torch.randn(4, 2)
+
+    def rot(v, a):
+        c, s = math.cos(a), math.sin(a)
+        return torch.stack((c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]), -1)
+
+    with torch.no_grad():
+        net.galaxy = Fixed(sg, vg)
+        net.psf = Fixed(sp, vp)
+        e0 = net(dummy, dummy, extra)
+        for a in (0.3, 1.1, 2.5):
+            net.galaxy = Fixed(sg, rot(vg, a))
+            net.psf = Fixed(sp, rot(vp, a))
+            torch.testing.assert_close(net(dummy, dummy, extra), rot(e0, a), atol=1e-5,
+                                       rtol=1e-4)
+        # rotating only the galaxy is not a symmetry: the PSF terms must matter
+        net.psf = Fixed(sp, vp)
+        assert (net(dummy, dummy, extra) - rot(e0, 1.1)).abs().max() > 1e-3
+
+
+def test_rotate_about_centre_is_a_c4_action_fixing_the_centre():
+    x = torch.randn(2, 16, 16)
+    for k in range(4):
+        y = hqs.rotate_about_centre(x, k)
+        assert torch.equal(y[:, 8, 8], x[:, 8, 8])
+        torch.testing.assert_close(hqs.rotate_about_centre(y, 4 - k), x, rtol=0, atol=0)
+    torch.testing.assert_close(hqs.rotate_about_centre(hqs.rotate_about_centre(x, 1), 1),
+                               hqs.rotate_about_centre(x, 2), rtol=0, atol=0)
+
+
+def test_crop_center_keeps_the_phase_centre_pixel():
+    img = np.zeros((128, 128))
+    img[64, 64] = 1.0
+    assert crop_center(img, 65)[32, 32] == 1.0 and crop_center(img, 64)[32, 32] == 1.0
+    np.testing.assert_array_equal(crop_center(img, 65), np.rot90(crop_center(img, 65)))
+
+
+# --- training: tiny networks, tiny data --------------------------------------------------
+@pytest.fixture(scope="module")
+def tiny_set(tmp_path_factory):
+    out = tmp_path_factory.mktemp("trainset")
+    make_trainset(out, n_pointings=2, per_pointing=4, seed=3, progress=False)
+    return TrainSet(out)
+
+
+def test_trainset_contents(tiny_set):
+    t = tiny_set
+    assert len(t) == 8 and len(t.val) == 4 and len(t.train) == 4
+    assert t.data["true"].shape == (8, 65, 65) and t.data["dirty"].shape == (8, 128, 128)
+    np.testing.assert_allclose(t.data["psf"][:, 64, 64], 1.0, rtol=1e-6)
+    # the crop holds the galaxy: nearly all its flux (Sérsic n = 2 wings reach past it)
+    frac = t.data["true"].sum(axis=(1, 2)) / t.data["flux_jy"]
+    assert np.all(frac > 0.93) and np.all(frac <= 1 + 1e-4) and np.median(frac) > 0.99
+    assert np.all(np.abs(t.data["g"]) < 1)
+
+
+def test_trainset_is_reproducible(tiny_set, tmp_path):
+    make_trainset(tmp_path, n_pointings=2, per_pointing=4, seed=3, progress=False)
+    again = TrainSet(tmp_path)
+    for k in ("true", "dirty", "psf", "g"):
+        np.testing.assert_array_equal(again.data[k], tiny_set.data[k])
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tiny_set, tmp_path_factory):
+    out = tmp_path_factory.mktemp("model")
+    kw = {"batch": 4, "progress": False, "checkpoint_every": 2}
+    training.train_denoiser(tiny_set, out, steps=2, arch=TINY["denoiser"], **kw)
+    training.train_psf_encoder(tiny_set, out, steps=2, arch=TINY["psf-encoder"], **kw)
+    training.tune_schedule(tiny_set, out, n_val=2, lams=(0.1, 1.0), sigma_mins=(0.5,),
+                           n_iters=(2, 3), base_iter=2, progress=False)
+    training.train_shape_net(tiny_set, out, stage="noiseless", steps=2,
+                             arch=TINY["shape-net"], **kw)
+    training.train_shape_net(tiny_set, out, stage="finetune", steps=2, **kw)
+    return out
+
+
+def test_training_writes_every_part_with_provenance(tiny_model):
+    man = json.loads((tiny_model / "manifest.json").read_text())
+    assert set(man) == {"denoiser", "psf-encoder", "hqs", "shape-net"}
+    assert man["shape-net"]["stage"] == "finetune"
+    assert man["shape-net"]["previous_stage"]["stage"] == "noiseless"
+    assert man["denoiser"]["trainset_seed"] == 3 and man["denoiser"]["steps"] == 2
+    assert "git_revision" in man["denoiser"]
+    for f in ("denoiser-curve.png", "shape-net-noiseless-curve.png", "shape-net-noiseless.pt",
+              "shape-net-finetune-curve.png", "hqs.json"):
+        assert (tiny_model / f).stat().st_size > 0
+    search = json.loads((tiny_model / "hqs.json").read_text())["search"]
+    assert len(search) == 3 and all(math.isfinite(r["score"]) for r in search)
+
+
+def test_interrupted_training_resumes_bit_identically(tiny_set, tmp_path, monkeypatch):
+    kw = {"steps": 4, "batch": 4, "progress": False, "checkpoint_every": 2,
+          "arch": TINY["denoiser"]}
+    training.train_denoiser(tiny_set, tmp_path / "a", **kw)
+    save = training._Loop._save
+
+    def killed_after_first_checkpoint(self, step):
+        save(self, step)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(training._Loop, "_save", killed_after_first_checkpoint)
+    with pytest.raises(KeyboardInterrupt):
+        training.train_denoiser(tiny_set, tmp_path / "b", **kw)
+    monkeypatch.setattr(training._Loop, "_save", save)
+    assert not (tmp_path / "b" / "denoiser.pt").exists()
+    training.train_denoiser(tiny_set, tmp_path / "b", **kw)
+    a = torch.load(tmp_path / "a" / "denoiser.pt", weights_only=True)["state_dict"]
+    b = torch.load(tmp_path / "b" / "denoiser.pt", weights_only=True)["state_dict"]
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)
+    # a checkpoint of a different training is not silently continued
+    with pytest.raises(ConfigError, match="checkpoint"):
+        training.train_denoiser(tiny_set, tmp_path / "b", **{**kw, "steps": 6})
+
+
+def test_tiny_model_measures_through_the_method_interface(tiny_model, tiny_set):
+    from radioshear.methods import get_method
+
+    obs = _observations(tiny_set, [4, 5])
+    res = get_method("deepshape", model=tiny_model, batch_size=2).measure_many(obs)
+    assert [r.flag for r in res] == [0, 0]
+    assert all(math.isfinite(r.e1) and r.seconds > 0 for r in res)
+
+
+# --- the shipped model -------------------------------------------------------------------
+def _observations(tset, idx):
+    from radioshear.observation import Observation
+
+    out = []
+    for i in idx:
+        p = int(tset.data["pointing"][i])
+        psf2 = np.zeros((256, 256))
+        psf2[64:192, 64:192] = tset.data["psf"][p]
+        out.append(Observation(source_id=i, dirty=tset.data["dirty"][i].astype(float),
+                               psf=psf2, pixel_scale_arcsec=0.143, ra_rad=0.0,
+                               dec_rad=float(tset.data["dec_rad"][p]),
+                               noise_rms=float(tset.data["noise_rms"][p])))
+    return out
+
+
+def test_shipped_model_loads_with_its_manifest():
+    man = json.loads((SHIPPED_MODEL / "manifest.json").read_text())
+    for part in ("denoiser", "psf-encoder", "shape-net", "hqs"):
+        assert man[part]["command"].startswith("radioshear train"), part
+    m = DeepShapeModel(device="cpu")
+    assert m.schedule.n_iter == man["hqs"]["schedule"]["n_iter"]
+    assert sum(f.stat().st_size for f in SHIPPED_MODEL.glob("*.pt")) < 12e6
+
+
+def test_shipped_model_measures_simulated_sources(tiny_set):
+    from radioshear.methods import get_method
+
+    m = get_method("deepshape", device="cpu")
+    res = m.measure_many(_observations(tiny_set, range(8)))
+    assert all(r.flag == 0 for r in res), [r.flag_name for r in res]
+    e = np.array([[r.e1, r.e2] for r in res])
+    g = tiny_set.data["g"]
+    # eight sources at SNR ~100-400: the estimates follow the truth
+    assert np.sqrt(np.mean((e - g) ** 2)) < 0.1, np.c_[e, g]
+
+
+def test_shipped_model_direction_on_rendered_galaxies():
+    """(e1, e2) in radioshear's convention: a galaxy stretched along x gives e1 > 0, along
+    the diagonal x = y e2 > 0 (checks E2CNN_HANDEDNESS and the trained head)."""
+    from radioshear.config import SimulationConfig
+    from radioshear.population import render_galaxy
+    from radioshear.population.catalogue import Galaxy
+    from radioshear.shear.fields import FieldImager
+
+    imager = FieldImager(SimulationConfig(), np.deg2rad(-30.0), n_tiles=1)
+    m = __import__("radioshear.methods", fromlist=["get_method"]).get_method("deepshape")
+    obs = []
+    for g in [(0.3, 0.0), (0.0, 0.3), (-0.3, 0.0), (0.0, -0.3)]:
+        gal = Galaxy(flux_jy=1.2e-4, hlr_arcsec=0.7, sersic_n=1.0, g1=g[0], g2=g[1],
+                     ra_rad=0.0, dec_rad=-0.5)
+        model = render_galaxy(gal, image_size=128, pixel_scale_arcsec=0.143)
+        o, _ = imager.observe(model, np.zeros((128, 128)))
+        obs.append(o)
+    e = np.array([[r.e1, r.e2] for r in m.measure_many(obs)])
+    np.testing.assert_allclose(e, [[0.3, 0], [0, 0.3], [-0.3, 0], [0, -0.3]], atol=0.06)
+
+
+def test_bad_inputs_are_flagged_or_named(tiny_set, tmp_path):
+    from radioshear.methods import get_method
+
+    m = get_method("deepshape")
+    good = _observations(tiny_set, [0])[0]
+    wrong_scale = dataclasses.replace(good, pixel_scale_arcsec=0.2)
+    no_noise = dataclasses.replace(good, noise_rms=0.0)
+    res = m.measure_many([wrong_scale, good, no_noise])
+    assert [r.flag for r in res] == [Flag.BAD_INPUT, 0, Flag.BAD_INPUT]
+    with pytest.raises(DatasetError, match="not found"):
+        DeepShapeModel(tmp_path / "nothing")
+    (tmp_path / "denoiser.pt").write_text("not a model")
+    with pytest.raises(DatasetError, match="denoiser.pt is not a radioshear model"):
+        DeepShapeModel(tmp_path)
+    with pytest.raises(ConfigError, match="deepshape.batch_size"):
+        get_method("deepshape", batch_size=0)
+    with pytest.raises(DatasetError, match="radioshear train data"):
+        TrainSet(tmp_path / "empty")
+    make_trainset(tmp_path / "one", n_pointings=1, per_pointing=2, seed=1, progress=False)
+    with pytest.raises(DatasetError, match="at least 2"):
+        TrainSet(tmp_path / "one")
+
+
+def test_train_cli_errors_are_one_line(capsys, tmp_path):
+    from radioshear.cli import main
+
+    assert main(["train", "denoiser", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--data" in err and err.count("\n") == 1
+    assert main(["train", "denoiser", "--data", str(tmp_path), "--out", str(tmp_path)]) == 2
+    assert "radioshear train data" in capsys.readouterr().err
