@@ -36,7 +36,7 @@ def main() -> None:
 
     import torch
 
-    from radioshear.io import Dataset
+    from radioshear.io.dataset import Dataset
     from radioshear.learn.hqs import reconstruct
     from radioshear.learn.networks import shape_inputs
     from radioshear.learn.trainset import SHAPE_CROP, crop_center

@@ -73,7 +73,9 @@ class DeepShape(ShapeMethod):
     device : str, optional
         Torch device; default CUDA when available, else CPU.
     batch_size : int
-        Sources reconstructed together (64).
+        Sources reconstructed together (8: with the four rotations, 32 images per
+        DRUNet call, the fastest on one CPU core; larger batches are slower there, see
+        ``benchmarks/RESULTS.md``; on a GPU use more).
     threads : int, optional
         Torch CPU threads (default: leave PyTorch's setting).
     rotations : {1, 4}
@@ -86,7 +88,7 @@ class DeepShape(ShapeMethod):
 
     needs_visibilities = False
 
-    def __init__(self, model=None, device=None, batch_size: int = 64, threads=None,
+    def __init__(self, model=None, device=None, batch_size: int = 8, threads=None,
                  rotations: int = DEFAULT_ROTATIONS):
         if not isinstance(batch_size, int) or batch_size < 1:
             raise ConfigError("deepshape.batch_size", batch_size, "a positive integer")
