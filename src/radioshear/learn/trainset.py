@@ -144,8 +144,7 @@ def make_trainset(out, *, n_pointings: int, per_pointing: int, seed: int, cfg=No
         f.attrs.update(seed=int(seed), n_pointings=int(n_pointings),
                        per_pointing=int(per_pointing),
                        validation_fraction=float(validation_fraction),
-                       config=json.dumps(cfg.to_dict() if hasattr(cfg, "to_dict")
-                                         else dataclasses.asdict(cfg), default=str),
+                       config=json.dumps(cfg.to_dict(), default=str),
                        command=command)
     os.replace(tmp, path)
     return path

@@ -104,13 +104,18 @@ class ShapeMethod:
             log.debug("%s: source %s failed: %s", self.name, obs.source_id, exc)
             return ShapeResult.failed(Flag.MEASUREMENT_FAILED,
                                       seconds=time.perf_counter() - t0)
-        dt = time.perf_counter() - t0
+        return self._finish(res, time.perf_counter() - t0)
+
+    @staticmethod
+    def _finish(res: ShapeResult, seconds: float) -> ShapeResult:
+        """``res`` with its time, flagged if it claims success with a non-finite or
+        |e| ≥ 1 estimate (shared by :meth:`measure` and batching methods)."""
         if res.flag == 0 and not (math.isfinite(res.e1) and math.isfinite(res.e2)):
-            return ShapeResult.failed(Flag.NON_FINITE, seconds=dt)
+            return ShapeResult.failed(Flag.NON_FINITE, seconds=seconds)
         if res.flag == 0 and math.hypot(res.e1, res.e2) >= 1.0:
             return dataclasses.replace(res, flag=int(Flag.MEASUREMENT_FAILED), weight=0.0,
-                                       seconds=dt)
-        return dataclasses.replace(res, seconds=dt)
+                                       seconds=seconds)
+        return dataclasses.replace(res, seconds=seconds)
 
     def measure_many(self, observations) -> list[ShapeResult]:
         """Measure several sources; the same results as :meth:`measure` on each.

@@ -28,7 +28,6 @@ pixel).
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import logging
 import math
@@ -136,9 +135,6 @@ class DeepShape(ShapeMethod):
             return f"noise_rms {obs.noise_rms} is not a positive number"
         return None
 
-    def _measure(self, obs) -> ShapeResult:
-        return self._batch([obs])[0]
-
     def measure(self, obs) -> ShapeResult:
         return self.measure_many([obs])[0]
 
@@ -162,11 +158,7 @@ class DeepShape(ShapeMethod):
                 res = [ShapeResult.failed(Flag.MEASUREMENT_FAILED)] * len(idx)
             dt = (time.perf_counter() - t0) / len(idx)
             for k, r in zip(idx, res, strict=True):
-                if r.flag == 0 and not (math.isfinite(r.e1) and math.isfinite(r.e2)):
-                    r = ShapeResult.failed(Flag.NON_FINITE)
-                elif r.flag == 0 and math.hypot(r.e1, r.e2) >= 1.0:
-                    r = dataclasses.replace(r, flag=int(Flag.MEASUREMENT_FAILED), weight=0.0)
-                out[k] = dataclasses.replace(r, seconds=dt)
+                out[k] = self._finish(r, dt)
         return out
 
     def _sigma_eff(self, obs) -> float:
