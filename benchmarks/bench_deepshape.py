@@ -63,10 +63,12 @@ def main() -> None:
                 psf = torch.from_numpy(np.stack([o.psf_n for o in grp]).astype(np.float32))
                 with torch.no_grad():
                     t1 = time.perf_counter()
-                    z = crop_center(reconstruct(d, psf, model.denoiser, model.schedule),
-                                    SHAPE_CROP)
+                    two = model.shape_net.in_channels == 2
+                    r = reconstruct(d, psf, model.denoiser, model.schedule,
+                                    return_data_step=two)
                     t2 = time.perf_counter()
-                    x, ex = shape_inputs(z)
+                    x, ex = (shape_inputs(*(crop_center(t, SHAPE_CROP) for t in r)) if two
+                             else shape_inputs(crop_center(r, SHAPE_CROP)))
                     model.shape_net(x, crop_center(psf, SHAPE_CROP)[:, None], ex)
                     t3 = time.perf_counter()
                 tr += t2 - t1

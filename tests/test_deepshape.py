@@ -82,6 +82,24 @@ def test_hqs_schedule_and_support():
     np.testing.assert_allclose(z[:, inside].numpy(), want, rtol=1e-5, atol=1e-5)
 
 
+def test_hqs_returns_the_last_data_consistent_image():
+    """With an identity denoiser z_K = DN(i_K) = i_K; the flag changes nothing else."""
+    s = hqs.HQSSchedule(n_iter=3, lam=0.2, sigma_max=4.0, sigma_min=0.5)
+    torch.manual_seed(4)
+    d = torch.randn(2, 96, 96)
+    psf = torch.rand(2, 96, 96) * 0.1
+    psf[:, 48, 48] = 1.0
+    ident = lambda x, sigma: x  # noqa: E731
+    z, xk = hqs.reconstruct(d, psf, ident, s, return_data_step=True)
+    torch.testing.assert_close(z, hqs.reconstruct(d, psf, ident, s), rtol=0, atol=0)
+    torch.testing.assert_close(xk, z, rtol=0, atol=0)
+    # a denoiser that shrinks: the data step is what it was given, not its output
+    half = lambda x, sigma: 0.5 * x  # noqa: E731
+    z, xk = hqs.reconstruct(d, psf, half, s, return_data_step=True)
+    torch.testing.assert_close(z, 0.5 * xk, rtol=1e-6, atol=1e-7)
+    assert torch.all(xk[:, :16] == 0) and xk[:, 16:80, 16:80].abs().max() > 0
+
+
 # --- equivariance ------------------------------------------------------------------------
 def _rot(x, k=1):
     return torch.rot90(x, k, dims=(-2, -1))
@@ -111,6 +129,29 @@ def test_shape_net_rotating_image_and_psf_by_90_degrees_negates_e():
         e1 = net(_rot(img), _rot(psf), extra)
     torch.testing.assert_close(e1, -e0, atol=1e-5, rtol=1e-4)
     assert not any(p.requires_grad for p in net.psf.parameters())
+
+
+def test_two_channel_shape_net_is_equivariant_and_extends_a_one_channel_net_exactly():
+    torch.manual_seed(5)
+    ae = PSFAutoencoder(width=1, n_scalar=2, n_spin2=1, hidden=8)
+    one = ShapeNet(ae.encoder, width=1, n_scalar=2, n_spin2=2, hidden=8).eval()
+    two = ShapeNet(ae.encoder, width=1, n_scalar=2, n_spin2=2, hidden=8, in_channels=2)
+    img, psf, extra = torch.randn(3, 2, 65, 65), torch.randn(3, 1, 65, 65), torch.randn(3, 2)
+    two.eval()
+    with torch.no_grad():  # random second-channel weights: still exactly equivariant
+        torch.testing.assert_close(two(_rot(img), _rot(psf), extra), -two(img, psf, extra),
+                                   atol=1e-5, rtol=1e-4)
+    two.load_one_channel(one.state_dict())
+    with torch.no_grad():
+        torch.testing.assert_close(two(img, psf, extra), one(img[:, :1], psf, extra),
+                                   rtol=0, atol=1e-6)
+    two.train()
+    two(img, psf, extra).sum().backward()
+    assert two.galaxy.extra_in[0].weights.grad.abs().sum() > 0  # the new branch learns
+    with pytest.raises(ConfigError, match="shape-net weights"):
+        two.load_one_channel({"galaxy.bogus": torch.zeros(1)})
+    with pytest.raises(ConfigError, match="encoder input"):
+        one(img, psf, extra)  # two channels into a one-channel network
 
 
 def test_head_rotates_e_with_the_spin2_features_at_any_angle():
@@ -256,6 +297,69 @@ def test_tiny_model_measures_through_the_method_interface(tiny_model, tiny_set):
     assert all(math.isfinite(r.e1) and r.seconds > 0 for r in res)
 
 
+def test_two_channel_finetune_from_a_one_channel_model(tiny_model, tiny_set, tmp_path):
+    import shutil
+
+    from radioshear.methods import get_method
+
+    out = tmp_path / "m2"
+    shutil.copytree(tiny_model, out, ignore=shutil.ignore_patterns("checkpoints"))
+    kw = {"batch": 4, "progress": False, "checkpoint_every": 2}
+    training.train_shape_net(tiny_set, out, stage="finetune", init="shape-net", steps=2,
+                             in_channels=2, **kw)
+    man = json.loads((out / "manifest.json").read_text())["shape-net"]
+    assert man["in_channels"] == 2 and man["init"]["file"] == "shape-net.pt"
+    assert (out / "checkpoints" / "reconstructions-2ch.npy").is_file()
+    res = get_method("deepshape", model=out, batch_size=2).measure_many(
+        _observations(tiny_set, [4, 5]))
+    assert [r.flag for r in res] == [0, 0] and all(math.isfinite(r.e1) for r in res)
+    with pytest.raises(ConfigError, match="--in-channels"):  # 2 → 1 is not an extension
+        training.train_shape_net(tiny_set, out, stage="finetune", init="shape-net", steps=2,
+                                 in_channels=1, **kw)
+
+
+def test_ensemble_is_the_mean_of_its_members(tiny_model, tiny_set, tmp_path):
+    import shutil
+
+    from radioshear.learn.modeldir import load_component
+    from radioshear.methods import get_method
+
+    b = tmp_path / "b"
+    shutil.copytree(tiny_model, b, ignore=shutil.ignore_patterns("checkpoints"))
+    training.train_shape_net(tiny_set, b, stage="finetune", steps=2, batch=4, seed=5,
+                             progress=False, checkpoint_every=2)
+    info = training.make_ensemble([tiny_model, b], tmp_path / "ens", command="test")
+    assert [m["model_dir"] for m in info["members"]] == [str(tiny_model), str(b)]
+    assert info["schedule"] is not None and info["stage"] == "ensemble"
+    obs = _observations(tiny_set, [4, 5, 6])
+    e = {}
+    for name, d in (("a", tiny_model), ("b", b), ("ens", tmp_path / "ens")):
+        res = get_method("deepshape", model=d, batch_size=3, rotations=1).measure_many(obs)
+        e[name] = np.array([[r.e1, r.e2] for r in res])
+    assert np.abs(e["a"] - e["b"]).max() > 1e-6  # different members ...
+    np.testing.assert_allclose(e["ens"], (e["a"] + e["b"]) / 2, atol=1e-6)  # ... averaged
+    ae, _, _ = load_component(tmp_path / "ens", "psf-encoder")
+    ens, _, arch = load_component(tmp_path / "ens", "shape-net", psf_encoder=ae.encoder)
+    img, psf, extra = torch.randn(2, 1, 65, 65), torch.randn(2, 1, 65, 65), torch.randn(2, 2)
+    with torch.no_grad():
+        torch.testing.assert_close(ens(_rot(img), _rot(psf), extra), -ens(img, psf, extra),
+                                   atol=1e-5, rtol=1e-4)
+    # members must share the reconstructions; an ensemble is not fine-tuned as a whole
+    (b / "hqs.json").write_text((b / "hqs.json").read_text().replace('"lam"', ' "lam"'))
+    with pytest.raises(DatasetError, match="hqs.json differs"):
+        training.make_ensemble([tiny_model, b], tmp_path / "bad")
+    with pytest.raises(ConfigError, match="ensemble"):
+        training.train_shape_net(tiny_set, tmp_path / "ens", stage="finetune",
+                                 init="shape-net", steps=2, batch=4, progress=False)
+    with pytest.raises(ConfigError, match="--members"):
+        training.make_ensemble([tiny_model], tmp_path / "one")
+    # a shape network refuses a PSF encoder or denoiser it was not trained with
+    ens_dir = tmp_path / "ens"
+    (ens_dir / "psf-encoder.pt").write_bytes((ens_dir / "psf-encoder.pt").read_bytes() + b"0")
+    with pytest.raises(DatasetError, match="psf-encoder.pt is not the one"):
+        DeepShapeModel(ens_dir)
+
+
 # --- the shipped model -------------------------------------------------------------------
 def _observations(tset, idx):
     from radioshear.observation import Observation
@@ -279,6 +383,29 @@ def test_shipped_model_loads_with_its_manifest():
     m = DeepShapeModel(device="cpu")
     assert m.schedule.n_iter == man["hqs"]["schedule"]["n_iter"]
     assert sum(f.stat().st_size for f in SHIPPED_MODEL.glob("*.pt")) < 12e6
+
+
+def test_weights_files_keep_only_what_cannot_be_rebuilt(tmp_path):
+    """Saving drops e2cnn's expanded filters and bases and the shape net's copy of the PSF
+    encoder; loading rebuilds them: the same outputs, bit for bit, from a smaller file."""
+    from radioshear.learn.modeldir import load_component, save_component
+
+    ae, _, _ = load_component(SHIPPED_MODEL, "psf-encoder")
+    net, info, arch = load_component(SHIPPED_MODEL, "shape-net", psf_encoder=ae.encoder)
+    path = save_component(tmp_path, "shape-net", net, arch, info)
+    keys = torch.load(path, weights_only=True)["state_dict"].keys()
+    assert not any(k.endswith(".filter") or ".psf." in k or k.startswith("psf.") for k in keys)
+    again, _, _ = load_component(tmp_path, "shape-net", psf_encoder=ae.encoder)
+    torch.manual_seed(7)
+    img, psf, extra = torch.rand(3, 1, 65, 65), torch.rand(3, 1, 65, 65), torch.randn(3, 2)
+    with torch.no_grad():
+        torch.testing.assert_close(again(img, psf, extra), net(img, psf, extra), rtol=0,
+                                   atol=0)
+    rec = torch.load(path, weights_only=True)
+    del rec["state_dict"][next(k for k in keys if k.endswith("weights"))]
+    torch.save(rec, path)
+    with pytest.raises(DatasetError, match="missing"):
+        load_component(tmp_path, "shape-net", psf_encoder=ae.encoder)
 
 
 def test_shipped_model_measures_simulated_sources(tiny_set):
@@ -345,3 +472,10 @@ def test_train_cli_errors_are_one_line(capsys, tmp_path):
     assert "--data" in err and err.count("\n") == 1
     assert main(["train", "denoiser", "--data", str(tmp_path), "--out", str(tmp_path)]) == 2
     assert "radioshear train data" in capsys.readouterr().err
+    assert main(["train", "ensemble", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--members" in err and err.count("\n") == 1
+    assert main(["train", "ensemble", "--members", f"{tmp_path}/a,{tmp_path}/b",
+                 "--out", str(tmp_path / "e")]) == 2
+    err = capsys.readouterr().err
+    assert "not found" in err and err.count("\n") == 1

@@ -8,6 +8,7 @@ The order (each step reads what the previous ones wrote into ``MODEL_DIR``)::
     radioshear train schedule    --data TRAIN --out MODEL_DIR    # HQS parameter search
     radioshear train shape-net   --data TRAIN --out MODEL_DIR --stage noiseless
     radioshear train shape-net   --data TRAIN --out MODEL_DIR --stage finetune
+    radioshear train ensemble    --members DIR_A,DIR_B --out MODEL_DIR    # optional
 
 Every step shows progress, checkpoints, resumes when run again with the same arguments,
 and uses the GPU when PyTorch sees one (``--device cpu`` forces the CPU).
@@ -24,7 +25,7 @@ from .errors import ConfigError
 
 __all__ = ["add_parser", "run"]
 
-STEPS = ("data", "denoiser", "psf-encoder", "schedule", "shape-net")
+STEPS = ("data", "denoiser", "psf-encoder", "schedule", "shape-net", "ensemble")
 
 
 def _pos_int(text: str) -> int:
@@ -62,6 +63,13 @@ def add_parser(subparsers):
                    choices=("shape-net-noiseless", "shape-net"),
                    help="shape-net finetune: start from the noiseless stage (default) or "
                         "continue from the current shape-net.pt")
+    t.add_argument("--in-channels", type=int, choices=(1, 2),
+                   help="shape-net: images the galaxy branch reads: 1, the reconstruction; "
+                        "2, also HQS's last data-consistent image (a finetune from a "
+                        "one-channel network starts from it exactly)")
+    t.add_argument("--members", help="ensemble: comma-separated model directories that share "
+                   "the denoiser, PSF encoder and schedule; their shape networks are "
+                   "averaged")
     t.add_argument("--n-val", type=_pos_int, default=200,
                    help="schedule: validation galaxies scored per schedule (200)")
     t.add_argument("--device", help="torch device (default: cuda if available, else cpu)")
@@ -82,6 +90,16 @@ def run(a) -> int:
                              seed=7 if a.seed is None else a.seed,
                              cfg=load_config(a.config), command=command, progress=progress)
         print(f"wrote {path} ({a.pointings * a.per_pointing} galaxies)")
+        return 0
+    if a.what == "ensemble":
+        from .learn import training
+
+        if not a.members:
+            raise ConfigError("--members", None, "comma-separated model directories")
+        info = training.make_ensemble([m for m in a.members.split(",") if m], a.out,
+                                      command=command)
+        print(json.dumps({"members": [m["model_dir"] for m in info["members"]],
+                          "out": a.out}))
         return 0
     if not a.data:
         raise ConfigError("--data", None, f"a training-set directory for `train {a.what}`")
@@ -110,7 +128,8 @@ def run(a) -> int:
     elif a.what == "psf-encoder":
         info = training.train_psf_encoder(a.data, a.out, **opts)
     else:
-        info = training.train_shape_net(a.data, a.out, stage=a.stage, init=a.init, **opts)
+        info = training.train_shape_net(a.data, a.out, stage=a.stage, init=a.init,
+                                        in_channels=a.in_channels, **opts)
     print(json.dumps({k: info[k] for k in ("steps", "seconds", "final_train_loss",
                                             "final_val_loss")}))
     return 0

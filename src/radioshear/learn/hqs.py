@@ -102,7 +102,8 @@ def data_step(dirty_ft, h_ft, z, mu):
     return torch.fft.irfft2(num / (h_ft.real ** 2 + h_ft.imag ** 2 + mu), s=(n, n))
 
 
-def reconstruct(dirty, psf, denoiser, schedule: HQSSchedule, *, support: int = DENOISE_CROP):
+def reconstruct(dirty, psf, denoiser, schedule: HQSSchedule, *, support: int = DENOISE_CROP,
+                return_data_step: bool = False):
     """HQS reconstruction of a batch.
 
     Parameters
@@ -113,11 +114,17 @@ def reconstruct(dirty, psf, denoiser, schedule: HQSSchedule, *, support: int = D
         PSFs, peak 1 at ``[N/2, N/2]``.
     denoiser : callable ``(x (B, 1, S, S), sigma (B,)) -> (B, 1, S, S)``
     schedule : HQSSchedule
+    return_data_step : bool
+        Also return the last data-consistent image ``i_K`` (the input of the last
+        denoising): it keeps what the data say where the denoiser's prior overrides
+        them, and is what a two-channel shape network reads beside ``z``.
 
     Returns
     -------
     tensor (B, N, N)
-        The last ``z`` (denoised, zero outside the support), σ units per pixel.
+        The last ``z`` (denoised, zero outside the support), σ units per pixel; with
+        ``return_data_step``, the pair ``(z, i_K)``, ``i_K`` also zero outside the
+        support.
     """
     torch = require_torch()
     n = dirty.shape[-1]
@@ -131,6 +138,10 @@ def reconstruct(dirty, psf, denoiser, schedule: HQSSchedule, *, support: int = D
         zc = denoiser(x[:, None, lo:lo + support, lo:lo + support], sig * float(s_k))
         z = torch.zeros_like(dirty)
         z[:, lo:lo + support, lo:lo + support] = zc[:, 0]
+    if return_data_step:
+        xs = torch.zeros_like(dirty)
+        xs[:, lo:lo + support, lo:lo + support] = x[:, lo:lo + support, lo:lo + support]
+        return z, xs
     return z
 
 

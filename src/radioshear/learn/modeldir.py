@@ -5,7 +5,11 @@ A model directory holds
 ``denoiser.pt``, ``psf-encoder.pt``, ``shape-net.pt``
     ``torch.save`` of ``{"kind", "arch", "state_dict", "info"}``: the architecture
     arguments of :func:`radioshear.learn.networks.build`, the weights, and ``info``
-    (command, training set and its seed, git revision, steps, losses, seconds).
+    (command, training set and its seed, git revision, steps, losses, seconds).  What
+    follows from the weights or the architecture (e2cnn's expanded filters and sampled
+    bases, :data:`DERIVED_STATE`) and a shape network's copy of the PSF encoder are not
+    stored; loading rebuilds them.  A shape network may be an ensemble
+    (``arch = {"members": [...]}``, :func:`radioshear.learn.training.make_ensemble`).
 ``hqs.json``
     The HQS schedule (:class:`~radioshear.learn.hqs.HQSSchedule`) and the table of the
     search that chose it.
@@ -27,7 +31,8 @@ from pathlib import Path
 from ..errors import DatasetError
 from . import require_torch
 
-__all__ = ["SHIPPED_MODEL", "COMPONENTS", "model_id", "save_component", "load_component",
+__all__ = ["SHIPPED_MODEL", "COMPONENTS", "DERIVED_STATE", "model_id", "save_component",
+           "load_component",
            "load_schedule", "save_schedule", "update_manifest", "DeepShapeModel"]
 
 SHIPPED_MODEL = Path(__file__).resolve().parent.parent / "methods" / "data" / "deepshape"
@@ -67,6 +72,21 @@ def _atomic_write_bytes(path: Path, writer) -> None:
     os.replace(tmp, path)
 
 
+#: State-dict entries that follow from the weights or from the architecture alone --
+#: e2cnn's expanded filters and biases (rebuilt from the weights in eval mode) and its
+#: sampled bases (rebuilt when a layer is built) -- are not stored: they were 80 % of a
+#: steerable network's file.
+DERIVED_STATE = ("filter", "expanded_bias", "sampled_basis", "bias_expansion")
+
+
+def _stored(kind: str, key: str) -> bool:
+    """Whether ``key`` of a ``kind`` network's state dict is written to its file.  A shape
+    network's frozen PSF encoder (``psf.``) is not: ``psf-encoder.pt`` holds it."""
+    if key.rsplit(".", 1)[-1] in DERIVED_STATE:
+        return False
+    return not (kind == "shape-net" and (key.startswith("psf.") or ".psf." in key))
+
+
 def save_component(model_dir, kind: str, net, arch: dict, info: dict, *,
                    name: str | None = None) -> Path:
     """Write ``MODEL_DIR/{name or kind}.pt``; the manifest records ``kind``'s info."""
@@ -74,7 +94,7 @@ def save_component(model_dir, kind: str, net, arch: dict, info: dict, *,
     d = Path(model_dir)
     d.mkdir(parents=True, exist_ok=True)
     path = d / f"{name or kind}.pt"
-    state = {k: v.detach().cpu() for k, v in net.state_dict().items()}
+    state = {k: v.detach().cpu() for k, v in net.state_dict().items() if _stored(kind, k)}
     _atomic_write_bytes(path, lambda p: torch.save(
         {"kind": kind, "arch": arch, "state_dict": state, "info": info}, p))
     if name is None:
@@ -104,11 +124,21 @@ def load_component(model_dir, kind: str, *, psf_encoder=None, device=None, name=
         raise DatasetError(f"DeepShape model: {model_dir}/{kind}.pt holds a "
                            f"{rec.get('kind')!r}, expected {kind!r}")
     net = build(kind, rec["arch"], psf_encoder=psf_encoder)
+    # train mode: e2cnn holds no expanded filters, so none can be left stale; eval()
+    # below expands them from the loaded weights (files written before the derived
+    # entries were dropped still load: those entries are ignored)
+    net.train()
+    state = {k: v for k, v in rec["state_dict"].items() if _stored(kind, k)}
     try:
-        net.load_state_dict(rec["state_dict"])
+        missing, unexpected = net.load_state_dict(state, strict=False)
     except RuntimeError as exc:
-        raise DatasetError(f"DeepShape model: {model_dir}/{kind}.pt does not match its "
-                           f"architecture {rec['arch']} ({exc})") from exc
+        raise DatasetError(f"DeepShape model: {model_dir}/{name or kind}.pt does not match "
+                           f"its architecture {rec['arch']} ({exc})") from exc
+    missing = [k for k in missing if _stored(kind, k)]
+    if missing or unexpected:
+        raise DatasetError(f"DeepShape model: {model_dir}/{name or kind}.pt does not match "
+                           f"its architecture {rec['arch']} (missing {missing[:3]}, "
+                           f"unexpected {unexpected[:3]})")
     if device is not None:
         net.to(device)
     return net.eval(), rec.get("info", {}), rec["arch"]
@@ -179,5 +209,18 @@ class DeepShapeModel:
                 f"reconstructions with the HQS schedule {tuned}, but hqs.json holds "
                 f"{self.schedule.to_dict()}; fine-tune again (`radioshear train shape-net "
                 f"--stage finetune`) or restore hqs.json")
+        import hashlib
+
+        for part, key in (("denoiser.pt", "denoiser_sha256"),
+                          ("psf-encoder.pt", "psf_encoder_sha256")):
+            want = self.shape_info.get(key)  # the parts the shape network was trained with
+            if want is None:
+                continue
+            have = hashlib.sha256((self.model_dir / part).read_bytes()).hexdigest()
+            if have[:len(want)] != want:
+                raise DatasetError(
+                    f"DeepShape model {self.model_dir}: {part} is not the one the shape "
+                    f"network was trained with (sha256 {have[:12]}…, expected "
+                    f"{want[:12]}…); restore it or train the shape network again")
         for p in (*self.denoiser.parameters(), *self.shape_net.parameters()):
             p.requires_grad_(False)

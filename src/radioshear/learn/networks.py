@@ -43,7 +43,8 @@ from . import require_torch
 torch = require_torch()
 nn = torch.nn
 
-__all__ = ["EquivariantEncoder", "Denoiser", "PSFAutoencoder", "ShapeNet", "build",
+__all__ = ["EquivariantEncoder", "Denoiser", "PSFAutoencoder", "ShapeNet", "ShapeNetEnsemble",
+           "build",
            "shape_inputs", "E2CNN_HANDEDNESS", "GROUP_ORDER"]
 
 #: Rotations of the steerable CNNs: C8 (multiples of 45°); 90° multiples are exact on
@@ -66,17 +67,23 @@ class EquivariantEncoder(nn.Module):
         Outputs: rotation-invariant scalars and spin-2 vectors.
     n_down : int
         Stride-2 layers (input side ``S = 2^n_down · m + 1``).
+    n_in : int
+        Input images (scalar fields), ``(B, n_in, S, S)``.  The first layer is one
+        convolution of channel 0 (``body[0]``) plus one per further channel
+        (``extra_in``, no bias), summed: the same function as one convolution of the
+        stacked fields, kept apart so that a trained one-channel encoder extends to more
+        channels by adding zero-initialised branches (:meth:`ShapeNet.from_one_channel`).
     """
 
     def __init__(self, width: int = 4, n_scalar: int = 16, n_spin2: int = 8,
-                 n_down: int = 4):
+                 n_down: int = 4, n_in: int = 1):
         super().__init__()
         with warnings.catch_warnings():
             # e2cnn 0.2.3 indexes with uint8 masks when it builds its bases (harmless)
             warnings.filterwarnings("ignore", message="indexing with dtype torch.uint8")
-            self._build(width, n_scalar, n_spin2, n_down)
+            self._build(width, n_scalar, n_spin2, n_down, int(n_in))
 
-    def _build(self, width, n_scalar, n_spin2, n_down):
+    def _build(self, width, n_scalar, n_spin2, n_down, n_in):
         from e2cnn import gspaces
         from e2cnn import nn as enn
 
@@ -94,12 +101,30 @@ class EquivariantEncoder(nn.Module):
                                       n_spin2 * [g.irrep(2)])
         layers.append(enn.R2Conv(cur, self.out_type, 3, padding=1))
         self.body = enn.SequentialModule(*layers)
+        if n_in < 1:
+            raise ConfigError("n_in", n_in, "a positive number of input channels")
+        first = layers[0]
+        self.extra_in = nn.ModuleList(
+            enn.R2Conv(self.in_type, first.out_type, 5, padding=2, bias=False)
+            for _ in range(n_in - 1))
+        self.n_in = n_in
         self.n_scalar, self.n_spin2 = n_scalar, n_spin2
         self._enn = enn
 
     def forward(self, x):
-        """Returns ``scalars (B, n_scalar)`` and ``spin2 (B, n_spin2, 2)`` in (e1, e2)."""
-        y = self.body(self._enn.GeometricTensor(x, self.in_type)).tensor.mean(dim=(2, 3))
+        """``x`` (B, n_in, S, S) → ``scalars (B, n_scalar)`` and ``spin2 (B, n_spin2, 2)``
+        in (e1, e2)."""
+        if x.shape[1] != self.n_in:
+            raise ConfigError("encoder input", tuple(x.shape), f"{self.n_in} channel(s)")
+        gt = self._enn.GeometricTensor
+        mods = list(self.body.children())
+        y = mods[0](gt(x[:, :1], self.in_type)).tensor
+        for j, conv in enumerate(self.extra_in):
+            y = y + conv(gt(x[:, j + 1:j + 2], self.in_type)).tensor
+        y = gt(y, mods[0].out_type)
+        for mod in mods[1:]:
+            y = mod(y)
+        y = y.tensor.mean(dim=(2, 3))
         s = y[:, :self.n_scalar]
         v = y[:, self.n_scalar:].reshape(len(y), self.n_spin2, 2)
         v = torch.stack((v[..., 0], E2CNN_HANDEDNESS * v[..., 1]), dim=-1)
@@ -168,12 +193,18 @@ class ShapeNet(nn.Module):
         Width of the head's dense layers.
     n_extra : int
         Extra invariants (the reconstruction's log peak and asinh flux, σ units).
+    in_channels : int
+        Images the galaxy branch reads (:func:`shape_inputs`): 1, the reconstruction; 2,
+        the reconstruction and HQS's last data-consistent image, which keeps the
+        information of the data that the denoiser's prior overrides at low SNR.
     """
 
     def __init__(self, psf_encoder: EquivariantEncoder, width: int = 4, n_scalar: int = 16,
-                 n_spin2: int = 8, hidden: int = 128, n_extra: int = 2):
+                 n_spin2: int = 8, hidden: int = 128, n_extra: int = 2,
+                 in_channels: int = 1):
         super().__init__()
-        self.galaxy = EquivariantEncoder(width, n_scalar, n_spin2)
+        self.in_channels = int(in_channels)
+        self.galaxy = EquivariantEncoder(width, n_scalar, n_spin2, n_in=self.in_channels)
         self.psf = psf_encoder
         for p in self.psf.parameters():
             p.requires_grad_(False)
@@ -188,6 +219,24 @@ class ShapeNet(nn.Module):
         super().train(mode)
         self.psf.eval()  # frozen statistics as well as weights
         return self
+
+    def load_one_channel(self, state_dict) -> None:
+        """Load a trained one-channel network's weights into this network, with the
+        branches of the further channels set to zero: the result computes exactly what
+        the one-channel network did, and a finetune teaches it to use the new channels."""
+        mode = self.training
+        self.eval()  # e2cnn keeps the expanded filters in the state of eval-mode modules
+        missing, unexpected = self.load_state_dict(state_dict, strict=False)
+        bad = [k for k in missing if not k.startswith("galaxy.extra_in.")]
+        if bad or unexpected:
+            raise ConfigError("shape-net weights", f"missing {bad}, unexpected {unexpected}",
+                              "a one-channel shape network of the same architecture")
+        with torch.no_grad():
+            for conv in self.galaxy.extra_in:
+                conv.weights.zero_()
+                conv.train(True)  # drop, then rebuild, the cached filter
+                conv.train(False)
+        self.train(mode)
 
     def forward(self, image, psf, extra):
         """``image`` (B, 1, 65, 65) normalised reconstruction, ``psf`` (B, 1, 65, 65),
@@ -205,8 +254,33 @@ class ShapeNet(nn.Module):
         return (ab[:, 0, :, None] * v + ab[:, 1, :, None] * jv).sum(dim=1)
 
 
+class ShapeNetEnsemble(nn.Module):
+    """The mean ellipticity of several shape networks on the same inputs.
+
+    Members trained from different seeds (or data) make partly independent errors, and
+    the mean of exactly equivariant estimates is exactly equivariant.  The shape network
+    costs ≈ 3 % of DeepShape's time (HQS is the rest), so members are nearly free at
+    inference.  ``members`` are the architecture arguments of each :class:`ShapeNet`
+    (all with the same ``in_channels``); they share the frozen PSF encoder.
+    """
+
+    def __init__(self, psf_encoder: EquivariantEncoder, members: list):
+        super().__init__()
+        if not members:
+            raise ConfigError("shape-net members", members, "at least one architecture")
+        self.members = nn.ModuleList(ShapeNet(psf_encoder, **a) for a in members)
+        chans = {m.in_channels for m in self.members}
+        if len(chans) != 1:
+            raise ConfigError("shape-net members", members, "one in_channels for all")
+        self.in_channels = chans.pop()
+
+    def forward(self, image, psf, extra):
+        return torch.stack([m(image, psf, extra) for m in self.members]).mean(dim=0)
+
+
 def build(kind: str, arch: dict, psf_encoder=None):
-    """A network of ``kind`` (``denoiser``, ``psf-encoder``, ``shape-net``) from ``arch``."""
+    """A network of ``kind`` (``denoiser``, ``psf-encoder``, ``shape-net``) from ``arch``
+    (a shape-net ``arch`` ``{"members": [arch, ...]}`` is a :class:`ShapeNetEnsemble`)."""
     if kind == "denoiser":
         return Denoiser(**arch)
     if kind == "psf-encoder":
@@ -214,18 +288,23 @@ def build(kind: str, arch: dict, psf_encoder=None):
     if kind == "shape-net":
         if psf_encoder is None:
             raise ConfigError("psf_encoder", None, "the trained PSF encoder")
+        if "members" in arch:
+            return ShapeNetEnsemble(psf_encoder, arch["members"])
         return ShapeNet(psf_encoder, **arch)
     raise ConfigError("kind", kind, "denoiser, psf-encoder or shape-net")
 
 
-def shape_inputs(image):
+def shape_inputs(image, data_step=None):
     """Shape-network inputs from reconstructions ``image`` (B, 65, 65), σ units.
 
-    Returns the image divided by its peak, (B, 1, 65, 65), and the extra invariants
-    ``(log peak, asinh(flux / 10))``, (B, 2).  A non-positive peak is clipped to 1e-6
-    (the caller flags such sources).
+    Returns the image divided by its peak, (B, 1, 65, 65) -- or, with ``data_step``
+    (B, 65, 65: HQS's last data-consistent image, σ units), both divided by the
+    reconstruction's peak, (B, 2, 65, 65) -- and the extra invariants
+    ``(log peak, asinh(flux / 10))`` of the reconstruction, (B, 2).  A non-positive peak
+    is clipped to 1e-6 (the caller flags such sources).
     """
     peak = image.amax(dim=(-2, -1)).clamp_min(1e-6)
     flux = image.sum(dim=(-2, -1))
-    x = (image / peak[:, None, None])[:, None]
+    x = image[:, None] if data_step is None else torch.stack((image, data_step), dim=1)
+    x = x / peak[:, None, None, None]
     return x, torch.stack((torch.log(peak), torch.asinh(flux / 10.0)), dim=1)

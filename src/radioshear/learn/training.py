@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, DatasetError
 from ..provenance import git_revision
 from . import require_torch, torch_device
 from .trainset import DENOISE_CROP, SHAPE_CROP, TrainSet, crop_center
@@ -34,7 +34,7 @@ from .trainset import DENOISE_CROP, SHAPE_CROP, TrainSet, crop_center
 torch = require_torch()
 
 __all__ = ["DEFAULT_ARCH", "train_denoiser", "train_psf_encoder", "train_shape_net",
-           "tune_schedule", "reconstruct_set", "plot_curve"]
+           "make_ensemble", "tune_schedule", "reconstruct_set", "plot_curve"]
 
 #: Architectures of the shipped model (small enough to train on two CPU cores).
 DEFAULT_ARCH = {
@@ -303,22 +303,30 @@ def train_psf_encoder(data, out, *, steps=1500, batch=32, lr=1e-3, seed=0, arch=
 
 # -------------------------------------------------------------------------- schedule
 def reconstruct_set(data: TrainSet, idx, denoiser, schedule, *, batch=64, device=None,
-                    progress=False):
-    """HQS reconstructions (65×65 crops, σ units, float32) of training-set galaxies."""
+                    progress=False, data_step=False):
+    """HQS reconstructions (65×65 crops, σ units, float32) of training-set galaxies:
+    (n, 65, 65), or with ``data_step`` (n, 2, 65, 65), the reconstruction and the last
+    data-consistent image (:func:`radioshear.learn.hqs.reconstruct`)."""
     from tqdm import tqdm
 
     from .hqs import reconstruct
 
     dev = torch_device(device)
-    out = np.empty((len(idx), SHAPE_CROP, SHAPE_CROP), np.float32)
+    shape = (len(idx), 2, SHAPE_CROP, SHAPE_CROP) if data_step else \
+        (len(idx), SHAPE_CROP, SHAPE_CROP)
+    out = np.empty(shape, np.float32)
     for s in tqdm(range(0, len(idx), batch), desc="reconstruct", unit="batch",
                   disable=not progress):
         b = idx[s:s + batch]
         d = torch.from_numpy(data.dirty_sigma_units(b)).to(dev)
         p = torch.from_numpy(data.psf_of(b).astype(np.float32)).to(dev)
         with torch.no_grad():
-            z = reconstruct(d, p, denoiser, schedule)
-        out[s:s + len(b)] = crop_center(z, SHAPE_CROP).cpu().numpy()
+            r = reconstruct(d, p, denoiser, schedule, return_data_step=data_step)
+        if data_step:
+            out[s:s + len(b)] = np.stack([crop_center(t, SHAPE_CROP).cpu().numpy()
+                                          for t in r], axis=1)
+        else:
+            out[s:s + len(b)] = crop_center(r, SHAPE_CROP).cpu().numpy()
     return out
 
 
@@ -375,26 +383,28 @@ def tune_schedule(data, model_dir, *, n_val=200, lams=(0.03, 0.1, 0.3, 1.0),
 
 
 def cached_reconstructions(data: TrainSet, model_dir, *, batch=64, device=None,
-                           progress=True):
+                           progress=True, data_step=False):
     """HQS reconstructions of the whole training set with the model directory's denoiser
-    and schedule, cached in ``MODEL_DIR/checkpoints/reconstructions.npy`` (keyed by the
-    training set, the schedule and the denoiser's weights)."""
+    and schedule, cached in ``MODEL_DIR/checkpoints/reconstructions[-2ch].npy`` (keyed
+    by the training set, the schedule and the denoiser's weights); with ``data_step``
+    also the last data-consistent images, (n, 2, 65, 65)."""
     from .modeldir import load_component, load_schedule
 
     dev = torch_device(device)
     den, _, _ = load_component(model_dir, "denoiser", device=dev)
     sched = load_schedule(model_dir)
     ckpt = Path(model_dir) / "checkpoints"
-    cache, key = ckpt / "reconstructions.npy", ckpt / "reconstructions.json"
+    stem = "reconstructions-2ch" if data_step else "reconstructions"
+    cache, key = ckpt / f"{stem}.npy", ckpt / f"{stem}.json"
     ident = {"data": data.fingerprint, "schedule": sched.to_dict(),
              "denoiser": _sha(Path(model_dir) / "denoiser.pt")}
     if cache.is_file() and key.is_file() and json.loads(key.read_text()) == ident:
         return np.load(cache), sched
     images = reconstruct_set(data, np.arange(len(data)), den, sched, batch=batch,
-                             device=dev, progress=progress)
+                             device=dev, progress=progress, data_step=data_step)
     ckpt.mkdir(parents=True, exist_ok=True)
-    np.save(cache.with_name("reconstructions.partial.npy"), images)
-    os.replace(cache.with_name("reconstructions.partial.npy"), cache)
+    np.save(cache.with_name(f"{stem}.partial.npy"), images)
+    os.replace(cache.with_name(f"{stem}.partial.npy"), cache)
     key.write_text(json.dumps(ident))
     return images, sched
 
@@ -403,7 +413,7 @@ def cached_reconstructions(data: TrainSet, model_dir, *, batch=64, device=None,
 def train_shape_net(data, out, *, stage="noiseless", steps=2000, batch=64, lr=1e-3, seed=0,
                     arch=None, checkpoint_every=100, device=None, threads=None,
                     progress=True, command="", recon_batch=64,
-                    init="shape-net-noiseless") -> dict:
+                    init="shape-net-noiseless", in_channels=None) -> dict:
     """Train the shape network.
 
     ``stage="noiseless"``: from scratch on the noiseless sky images (σ units) with their
@@ -411,7 +421,11 @@ def train_shape_net(data, out, *, stage="noiseless", steps=2000, batch=64, lr=1e
     (HQS reconstruction, PSF) pairs; the reconstructions use the directory's denoiser and
     schedule and are cached in ``MODEL_DIR/checkpoints``.  MSE loss on (e1, e2).
     ``init`` names the weights a finetune starts from: ``shape-net-noiseless`` (default)
-    or ``shape-net`` (another cosine cycle on the current network).
+    or ``shape-net`` (another cosine cycle on the current network).  ``in_channels``
+    (``arch["in_channels"]`` in the noiseless stage) 2 gives the network HQS's last
+    data-consistent image beside the reconstruction (the noiseless stage shows it the
+    sky image twice); a finetune with ``in_channels=2`` from a one-channel network
+    starts from it exactly (:meth:`~radioshear.learn.networks.ShapeNet.load_one_channel`).
     """
     from .modeldir import load_component
     from .networks import build, shape_inputs
@@ -426,21 +440,42 @@ def train_shape_net(data, out, *, stage="noiseless", steps=2000, batch=64, lr=1e
     extra = {"stage": stage, "psf_encoder_seconds": ae_info.get("seconds"),
              # inference never extrapolates beyond the brightest training source
              "max_peak_snr": float(np.max(peaks))}
+    if in_channels is not None and int(in_channels) not in (1, 2):
+        raise ConfigError("--in-channels", in_channels, "1 or 2")
     if stage == "noiseless":
         arch = dict(arch or DEFAULT_ARCH["shape-net"])
+        if in_channels is not None:
+            arch["in_channels"] = int(in_channels)
         net = build("shape-net", arch, psf_encoder=ae.encoder).to(dev)
         images = data.true_sigma_units(np.arange(len(data)))
+        if arch.get("in_channels", 1) == 2:
+            images = np.stack((images, images), axis=1)
     else:
         if init not in ("shape-net-noiseless", "shape-net"):
             raise ConfigError("--init", init, "shape-net-noiseless or shape-net")
         net, prev, arch = load_component(out, "shape-net", psf_encoder=ae.encoder, device=dev,
                                          name=init)
+        if "members" in arch:
+            raise ConfigError("--init", init, f"a single shape network ({out}/{init}.pt is "
+                              "an ensemble: fine-tune its members, then `train ensemble`)")
+        if in_channels is not None and int(in_channels) != arch.get("in_channels", 1):
+            if arch.get("in_channels", 1) != 1:
+                raise ConfigError("--in-channels", in_channels,
+                                  f"{arch['in_channels']}, the channels of {init}.pt")
+            arch = {**arch, "in_channels": int(in_channels)}
+            wider = build("shape-net", arch, psf_encoder=ae.encoder)
+            wider.load_one_channel(net.state_dict())
+            net = wider.to(dev)
         extra["previous_stage"] = prev
         extra["init"] = {"file": f"{init}.pt", "sha256": _sha(Path(out) / f"{init}.pt")}
         images, sched = cached_reconstructions(data, out, batch=recon_batch, device=dev,
-                                               progress=progress)
+                                               progress=progress,
+                                               data_step=arch.get("in_channels", 1) == 2)
         extra["schedule"] = sched.to_dict()
         extra["denoiser_sha256"] = _sha(Path(out) / "denoiser.pt")
+    # the shape network's file does not hold the frozen PSF encoder: record which one
+    extra["psf_encoder_sha256"] = _sha(Path(out) / "psf-encoder.pt")
+    extra["in_channels"] = int(arch.get("in_channels", 1))
     psfs = crop_center(data.data["psf"], SHAPE_CROP).astype(np.float32)
     pt = data.data["pointing"]
     g = data.data["g"].astype(np.float32)
@@ -450,7 +485,8 @@ def train_shape_net(data, out, *, stage="noiseless", steps=2000, batch=64, lr=1e
         img, e = _mirror_y(images[idx], g[idx], flip)
         psf, _ = _mirror_y(psfs[pt[idx]], g[idx], flip)
         t = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(dev)  # noqa: E731
-        x, ex = shape_inputs(t(img))
+        x, ex = shape_inputs(t(img)) if img.ndim == 3 else \
+            shape_inputs(t(img[:, 0]), t(img[:, 1]))
         return x, t(psf[:, None]), ex, t(e)
 
     vi = data.val
@@ -473,10 +509,79 @@ def train_shape_net(data, out, *, stage="noiseless", steps=2000, batch=64, lr=1e
                  identity=_identity(kind, data, arch, steps, batch, lr, seed,
                                     {"stage": stage, "schedule": extra.get("schedule"),
                                      "denoiser": extra.get("denoiser_sha256"),
-                                     "init": extra.get("init")}),
+                                     "init": extra.get("init"),
+                                     "in_channels": arch.get("in_channels", 1)}),
                  ckpt_name=f"shape-net-{stage}" + ("-continued" if init == "shape-net" else ""))
     loop.run(batch_loss, val_loss)
     # the noiseless stage is also kept as shape-net-noiseless.pt, where every finetune
     # starts from (so a repeated finetune never starts from an already finetuned net)
     name = f"shape-net-{stage}" + ("-continued" if init == "shape-net" else "")
     return loop.finish(out, arch, data, command, {**extra, "batch": batch}, files=[name])
+
+
+# ------------------------------------------------------------------------- ensemble
+#: Files every member of an ensemble must share byte for byte (and that the ensemble's
+#: directory gets from the first member).
+SHARED_PARTS = ("denoiser.pt", "psf-encoder.pt", "hqs.json")
+
+
+def make_ensemble(members, out, *, command="") -> dict:
+    """Combine the shape networks of model directories ``members`` into ``out``.
+
+    The members must share the denoiser, the PSF encoder and the HQS schedule (the same
+    files, byte for byte: the same reconstructions and PSF features); their shape
+    networks typically differ in seed or training data.  ``out`` gets the shared parts,
+    ``shape-net.pt`` (a :class:`~radioshear.learn.networks.ShapeNetEnsemble`, the mean of
+    the members' estimates) and the first member's manifest with the ensemble's entry.
+    """
+    import shutil
+
+    from .modeldir import load_component, save_component
+
+    dirs = [Path(m) for m in members]
+    if len(dirs) < 2:
+        raise ConfigError("--members", ",".join(map(str, members)),
+                          "two or more model directories")
+    for d in dirs:
+        for part in SHARED_PARTS:
+            if not (d / part).is_file():
+                raise DatasetError(f"ensemble member {d}: {part} not found")
+            if _sha(d / part) != _sha(dirs[0] / part):
+                raise DatasetError(f"ensemble member {d}: {part} differs from {dirs[0]}'s "
+                                   "(members must share the denoiser, PSF encoder and "
+                                   "schedule)")
+    ae, _, _ = load_component(dirs[0], "psf-encoder")
+    nets, infos, archs = [], [], []
+    for d in dirs:
+        net, info, arch = load_component(d, "shape-net", psf_encoder=ae.encoder)
+        if "members" in arch:
+            raise DatasetError(f"ensemble member {d}: shape-net.pt is itself an ensemble")
+        nets.append(net)
+        infos.append({**info, "model_dir": str(d), "sha256": _sha(d / "shape-net.pt")})
+        archs.append(arch)
+    from .networks import build
+
+    ens = build("shape-net", {"members": archs}, psf_encoder=ae.encoder).eval()
+    for dst, src in zip(ens.members, nets, strict=True):
+        dst.load_state_dict(src.state_dict())
+    o = Path(out)
+    o.mkdir(parents=True, exist_ok=True)
+    if o.resolve() != dirs[0].resolve():
+        for part in (*SHARED_PARTS, "manifest.json"):
+            shutil.copyfile(dirs[0] / part, o / part)
+    first = infos[0]
+    info = {"command": command, "stage": "ensemble", "members": infos,
+            "git_revision": git_revision(),
+            "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+            **{k: first.get(k) for k in ("schedule", "image_size", "pixel_scale_arcsec",
+                                         "in_channels")},
+            "denoiser_sha256": _sha(dirs[0] / "denoiser.pt"),
+            "psf_encoder_sha256": _sha(dirs[0] / "psf-encoder.pt")}
+    for k in ("schedule", "image_size", "pixel_scale_arcsec"):
+        if any(i.get(k) != first.get(k) for i in infos):
+            raise DatasetError(f"ensemble members disagree on {k}: "
+                               f"{[i.get(k) for i in infos]}")
+    caps = [i["max_peak_snr"] for i in infos if i.get("max_peak_snr")]
+    info["max_peak_snr"] = min(caps) if caps else None  # never beyond any member's set
+    save_component(o, "shape-net", ens, {"members": archs}, info)  # updates the manifest
+    return info

@@ -197,8 +197,13 @@ class DeepShape(ShapeMethod):
             d = torch.cat([rotate_about_centre(d, k) for k in range(self.rotations)])
             p = torch.cat([crop_center(rotate_about_centre(p2, k), n)
                            for k in range(self.rotations)])
-            z = crop_center(reconstruct(d, p, m.denoiser, m.schedule), SHAPE_CROP)
-            x, extra = shape_inputs(z)
+            if m.shape_net.in_channels == 2:
+                z, xk = (crop_center(t, SHAPE_CROP) for t in
+                         reconstruct(d, p, m.denoiser, m.schedule, return_data_step=True))
+                x, extra = shape_inputs(z, xk)
+            else:
+                z = crop_center(reconstruct(d, p, m.denoiser, m.schedule), SHAPE_CROP)
+                x, extra = shape_inputs(z)
             pc = crop_center(p, SHAPE_CROP)[:, None]
             e_all = m.shape_net(x, pc, extra).cpu().numpy().astype(float)
             # a 90° rotation turns a spin-2 quantity by 180°: undo with (-1)^k
