@@ -28,6 +28,11 @@ def main() -> None:
             sys.exit(f"snr_quartiles: {p}: no such file (expected a bench run's "
                      "sources_<method>.fits)")
     tables = [Table.read(p) for p in sys.argv[1:]]
+    need = {"snr", "flag", "e1", "e2", "e1_true", "e2_true"}
+    for p, t in zip(sys.argv[1:], tables, strict=True):
+        if need - set(t.colnames):
+            sys.exit(f"snr_quartiles: {p}: lacks the columns {sorted(need - set(t.colnames))}"
+                     " (expected a bench run's sources_<method>.fits)")
     edges = np.quantile(np.asarray(tables[0]["snr"]), [0, 0.25, 0.5, 0.75, 1])
     print("SNR quartile edges:", np.round(edges, 1))
     print("| table | quartile | n | RMSE₁ | RMSE₂ | ρ₁ | ρ₂ |\n|---|---|---|---|---|---|---|")
@@ -36,6 +41,9 @@ def main() -> None:
         snr = np.asarray(t["snr"])
         q = np.clip(np.searchsorted(edges, snr, side="right") - 1, 0, 3)
         for name, sel in [*((f"Q{k + 1}", ok & (q == k)) for k in range(4)), ("all", ok)]:
+            if sel.sum() < 3:
+                print(f"| {path} | {name} | {sel.sum()} | – | – | – | – |")
+                continue
             e = np.stack([np.asarray(t["e1"])[sel], np.asarray(t["e2"])[sel]], 1)
             g = np.stack([np.asarray(t["e1_true"])[sel], np.asarray(t["e2_true"])[sel]], 1)
             rmse = np.sqrt(((e - g) ** 2).mean(0))

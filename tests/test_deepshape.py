@@ -148,7 +148,7 @@ def test_two_channel_shape_net_is_equivariant_and_extends_a_one_channel_net_exac
     two.train()
     two(img, psf, extra).sum().backward()
     assert two.galaxy.extra_in[0].weights.grad.abs().sum() > 0  # the new branch learns
-    with pytest.raises(ConfigError, match="shape-net weights"):
+    with pytest.raises(DatasetError, match="shape-net weights"):
         two.load_one_channel({"galaxy.bogus": torch.zeros(1)})
     with pytest.raises(ConfigError, match="encoder input"):
         one(img, psf, extra)  # two channels into a one-channel network
@@ -348,16 +348,21 @@ def test_ensemble_is_the_mean_of_its_members(tiny_model, tiny_set, tmp_path):
     (b / "hqs.json").write_text((b / "hqs.json").read_text().replace('"lam"', ' "lam"'))
     with pytest.raises(DatasetError, match="hqs.json differs"):
         training.make_ensemble([tiny_model, b], tmp_path / "bad")
-    with pytest.raises(ConfigError, match="ensemble"):
+    with pytest.raises(ConfigError, match="is an ensemble"):
         training.train_shape_net(tiny_set, tmp_path / "ens", stage="finetune",
                                  init="shape-net", steps=2, batch=4, progress=False)
     with pytest.raises(ConfigError, match="--members"):
         training.make_ensemble([tiny_model], tmp_path / "one")
+    with pytest.raises(ConfigError, match="--out"):  # never overwrite a member
+        training.make_ensemble([tiny_model, b], b)
     # a shape network refuses a PSF encoder or denoiser it was not trained with
     ens_dir = tmp_path / "ens"
     (ens_dir / "psf-encoder.pt").write_bytes((ens_dir / "psf-encoder.pt").read_bytes() + b"0")
     with pytest.raises(DatasetError, match="psf-encoder.pt is not the one"):
         DeepShapeModel(ens_dir)
+    (b / "denoiser.pt").write_bytes((b / "denoiser.pt").read_bytes() + b"0")
+    with pytest.raises(DatasetError, match="denoiser.pt is not the one"):
+        DeepShapeModel(b)
 
 
 # --- the shipped model -------------------------------------------------------------------
@@ -387,17 +392,27 @@ def test_shipped_model_loads_with_its_manifest():
 
 def test_weights_files_keep_only_what_cannot_be_rebuilt(tmp_path):
     """Saving drops e2cnn's expanded filters and bases and the shape net's copy of the PSF
-    encoder; loading rebuilds them: the same outputs, bit for bit, from a smaller file."""
+    encoder; loading rebuilds them: the same outputs, bit for bit, as the network that
+    was saved (which never went through the loader)."""
     from radioshear.learn.modeldir import load_component, save_component
 
-    ae, _, _ = load_component(SHIPPED_MODEL, "psf-encoder")
-    net, info, arch = load_component(SHIPPED_MODEL, "shape-net", psf_encoder=ae.encoder)
-    path = save_component(tmp_path, "shape-net", net, arch, info)
+    torch.manual_seed(8)
+    ae = PSFAutoencoder(width=1, n_scalar=2, n_spin2=1, hidden=8).eval()
+    arch = {"width": 1, "n_scalar": 2, "n_spin2": 2, "hidden": 8, "in_channels": 2}
+    net = ShapeNet(ae.encoder, **arch)
+    with torch.no_grad():  # non-trivial batch-norm statistics and second-channel filters
+        for name, buf in net.named_buffers():
+            if name.endswith("running_mean") or name.endswith("running_var"):
+                buf.uniform_(0.5, 1.5)
+        for conv in net.galaxy.extra_in:
+            conv.weights.normal_()
+    net.eval()
+    path = save_component(tmp_path, "shape-net", net, arch, {})
     keys = torch.load(path, weights_only=True)["state_dict"].keys()
     assert not any(k.endswith(".filter") or ".psf." in k or k.startswith("psf.") for k in keys)
+    assert any(k.endswith("running_var") for k in keys)
     again, _, _ = load_component(tmp_path, "shape-net", psf_encoder=ae.encoder)
-    torch.manual_seed(7)
-    img, psf, extra = torch.rand(3, 1, 65, 65), torch.rand(3, 1, 65, 65), torch.randn(3, 2)
+    img, psf, extra = torch.rand(3, 2, 65, 65), torch.rand(3, 1, 65, 65), torch.randn(3, 2)
     with torch.no_grad():
         torch.testing.assert_close(again(img, psf, extra), net(img, psf, extra), rtol=0,
                                    atol=0)
@@ -406,6 +421,41 @@ def test_weights_files_keep_only_what_cannot_be_rebuilt(tmp_path):
     torch.save(rec, path)
     with pytest.raises(DatasetError, match="missing"):
         load_component(tmp_path, "shape-net", psf_encoder=ae.encoder)
+    # files in the former format (every entry, filters included) still load, the same
+    full = tmp_path / "old"
+    full.mkdir()
+    torch.save({"kind": "shape-net", "arch": arch, "state_dict": net.state_dict(),
+                "info": {}}, full / "shape-net.pt")
+    old, _, _ = load_component(full, "shape-net", psf_encoder=ae.encoder)
+    with torch.no_grad():
+        torch.testing.assert_close(old(img, psf, extra), net(img, psf, extra), rtol=0, atol=0)
+
+
+def test_interrupted_two_channel_finetune_resumes_bit_identically(tiny_model, tiny_set,
+                                                                   tmp_path, monkeypatch):
+    import shutil
+
+    kw = {"stage": "finetune", "init": "shape-net", "in_channels": 2, "steps": 4,
+          "batch": 4, "progress": False, "checkpoint_every": 2}
+    for d in ("a", "b"):
+        shutil.copytree(tiny_model, tmp_path / d, ignore=shutil.ignore_patterns("checkpoints"))
+    training.train_shape_net(tiny_set, tmp_path / "a", **kw)
+    save = training._Loop._save
+
+    def killed_after_first_checkpoint(self, step):
+        save(self, step)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(training._Loop, "_save", killed_after_first_checkpoint)
+    with pytest.raises(KeyboardInterrupt):
+        training.train_shape_net(tiny_set, tmp_path / "b", **kw)
+    monkeypatch.setattr(training._Loop, "_save", save)
+    training.train_shape_net(tiny_set, tmp_path / "b", **kw)
+    a = torch.load(tmp_path / "a" / "shape-net.pt", weights_only=True)["state_dict"]
+    b = torch.load(tmp_path / "b" / "shape-net.pt", weights_only=True)["state_dict"]
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)
 
 
 def test_shipped_model_measures_simulated_sources(tiny_set):

@@ -31,8 +31,7 @@ from pathlib import Path
 from ..errors import DatasetError
 from . import require_torch
 
-__all__ = ["SHIPPED_MODEL", "COMPONENTS", "DERIVED_STATE", "model_id", "save_component",
-           "load_component",
+__all__ = ["SHIPPED_MODEL", "COMPONENTS", "model_id", "save_component", "load_component",
            "load_schedule", "save_schedule", "update_manifest", "DeepShapeModel"]
 
 SHIPPED_MODEL = Path(__file__).resolve().parent.parent / "methods" / "data" / "deepshape"
@@ -72,29 +71,20 @@ def _atomic_write_bytes(path: Path, writer) -> None:
     os.replace(tmp, path)
 
 
-#: State-dict entries that follow from the weights or from the architecture alone --
-#: e2cnn's expanded filters and biases (rebuilt from the weights in eval mode) and its
-#: sampled bases (rebuilt when a layer is built) -- are not stored: they were 80 % of a
-#: steerable network's file.
-DERIVED_STATE = ("filter", "expanded_bias", "sampled_basis", "bias_expansion")
-
-
-def _stored(kind: str, key: str) -> bool:
-    """Whether ``key`` of a ``kind`` network's state dict is written to its file.  A shape
-    network's frozen PSF encoder (``psf.``) is not: ``psf-encoder.pt`` holds it."""
-    if key.rsplit(".", 1)[-1] in DERIVED_STATE:
-        return False
-    return not (kind == "shape-net" and (key.startswith("psf.") or ".psf." in key))
-
-
 def save_component(model_dir, kind: str, net, arch: dict, info: dict, *,
                    name: str | None = None) -> Path:
-    """Write ``MODEL_DIR/{name or kind}.pt``; the manifest records ``kind``'s info."""
+    """Write ``MODEL_DIR/{name or kind}.pt``; the manifest records ``kind``'s info (with
+    the versions of the libraries that rebuild the weights' derived entries)."""
+    from importlib.metadata import version
+
+    from .networks import stored_key
+
     torch = require_torch()
     d = Path(model_dir)
     d.mkdir(parents=True, exist_ok=True)
     path = d / f"{name or kind}.pt"
-    state = {k: v.detach().cpu() for k, v in net.state_dict().items() if _stored(kind, k)}
+    state = {k: v.detach().cpu() for k, v in net.state_dict().items() if stored_key(k, kind)}
+    info = {**info, "libraries": {lib: version(lib) for lib in ("torch", "e2cnn", "deepinv")}}
     _atomic_write_bytes(path, lambda p: torch.save(
         {"kind": kind, "arch": arch, "state_dict": state, "info": info}, p))
     if name is None:
@@ -117,28 +107,16 @@ def _read_pt(path: Path):
 def load_component(model_dir, kind: str, *, psf_encoder=None, device=None, name=None):
     """The trained network ``kind`` (file ``{name or kind}.pt``) of ``model_dir``, in eval
     mode; its ``info`` and architecture."""
-    from .networks import build
+    from .networks import build, load_weights
 
     rec = _read_pt(Path(model_dir) / f"{name or kind}.pt")
     if rec.get("kind") != kind:
         raise DatasetError(f"DeepShape model: {model_dir}/{kind}.pt holds a "
                            f"{rec.get('kind')!r}, expected {kind!r}")
     net = build(kind, rec["arch"], psf_encoder=psf_encoder)
-    # train mode: e2cnn holds no expanded filters, so none can be left stale; eval()
-    # below expands them from the loaded weights (files written before the derived
-    # entries were dropped still load: those entries are ignored)
-    net.train()
-    state = {k: v for k, v in rec["state_dict"].items() if _stored(kind, k)}
-    try:
-        missing, unexpected = net.load_state_dict(state, strict=False)
-    except RuntimeError as exc:
-        raise DatasetError(f"DeepShape model: {model_dir}/{name or kind}.pt does not match "
-                           f"its architecture {rec['arch']} ({exc})") from exc
-    missing = [k for k in missing if _stored(kind, k)]
-    if missing or unexpected:
-        raise DatasetError(f"DeepShape model: {model_dir}/{name or kind}.pt does not match "
-                           f"its architecture {rec['arch']} (missing {missing[:3]}, "
-                           f"unexpected {unexpected[:3]})")
+    # files written before the derived entries were dropped still load: they are ignored
+    load_weights(net, rec["state_dict"], kind=kind,
+                 where=f"DeepShape model: {model_dir}/{name or kind}.pt")
     if device is not None:
         net.to(device)
     return net.eval(), rec.get("info", {}), rec["arch"]
@@ -216,6 +194,9 @@ class DeepShapeModel:
             want = self.shape_info.get(key)  # the parts the shape network was trained with
             if want is None:
                 continue
+            if not (isinstance(want, str) and len(want) >= 12):
+                raise DatasetError(f"DeepShape model {self.model_dir}: shape-net.pt records "
+                                   f"{key} = {want!r}, expected a sha256 hex digest")
             have = hashlib.sha256((self.model_dir / part).read_bytes()).hexdigest()
             if have[:len(want)] != want:
                 raise DatasetError(

@@ -44,7 +44,7 @@ torch = require_torch()
 nn = torch.nn
 
 __all__ = ["EquivariantEncoder", "Denoiser", "PSFAutoencoder", "ShapeNet", "ShapeNetEnsemble",
-           "build",
+           "build", "load_weights", "stored_key", "DERIVED_STATE",
            "shape_inputs", "E2CNN_HANDEDNESS", "GROUP_ORDER"]
 
 #: Rotations of the steerable CNNs: C8 (multiples of 45°); 90° multiples are exact on
@@ -53,6 +53,56 @@ GROUP_ORDER = 8
 #: Sign applied to the second component of e2cnn's frequency-2 vectors to express them
 #: in radioshear's ``(e1, e2)`` convention (see the module docstring).
 E2CNN_HANDEDNESS = -1.0
+
+
+#: State-dict entries that follow from the weights or from the architecture alone --
+#: e2cnn's expanded filters and biases (rebuilt from the weights in eval mode) and its
+#: sampled bases (rebuilt when a layer is built) -- are not stored in weight files:
+#: they were 80 % of a steerable network's file.  (They tie a file to the e2cnn version
+#: that rebuilds them; the version is recorded with the weights.)
+DERIVED_STATE = ("filter", "expanded_bias", "sampled_basis", "bias_expansion")
+
+
+def stored_key(key: str, kind: str | None = None) -> bool:
+    """Whether state-dict entry ``key`` of a ``kind`` network is written to its file: not
+    the :data:`DERIVED_STATE`, nor a shape network's frozen PSF encoder (``psf.``:
+    ``psf-encoder.pt`` holds it)."""
+    if key.rsplit(".", 1)[-1] in DERIVED_STATE:
+        return False
+    return not (kind == "shape-net" and (key.startswith("psf.") or ".psf." in key))
+
+
+def load_weights(net, state, *, kind: str | None = None, where: str = "weights",
+                 may_lack: str | None = None):
+    """Load ``state`` into ``net`` whatever mode either was in, and leave ``net`` in eval
+    mode with e2cnn's filters expanded from the loaded weights.
+
+    Derived entries (and, for ``kind="shape-net"``, the PSF encoder's) are ignored in
+    ``state`` and rebuilt, so files, checkpoints and in-memory state dicts of train- or
+    eval-mode networks all load.  Entries of ``net`` starting with ``may_lack`` may be
+    absent from ``state`` (they keep their values).
+
+    Raises
+    ------
+    DatasetError
+        ``state`` lacks a stored entry of ``net``, has one ``net`` does not, or a shape
+        differs; the message names ``where``.
+    """
+    from ..errors import DatasetError
+
+    net.train()  # e2cnn holds no expanded filters in train mode: none can go stale
+    state = {k: v for k, v in state.items() if stored_key(k, kind)}
+    try:
+        missing, unexpected = net.load_state_dict(state, strict=False)
+    except RuntimeError as exc:
+        raise DatasetError(f"{where}: does not match the network's architecture "
+                           f"({exc})") from exc
+    missing = [k for k in missing if stored_key(k, kind)
+               and not (may_lack and k.startswith(may_lack))]
+    if missing or unexpected:
+        raise DatasetError(f"{where}: does not match the network's architecture (missing "
+                           f"{missing[:3]}, unexpected {unexpected[:3]})")
+    return net.eval()
 
 
 class EquivariantEncoder(nn.Module):
@@ -72,7 +122,7 @@ class EquivariantEncoder(nn.Module):
         convolution of channel 0 (``body[0]``) plus one per further channel
         (``extra_in``, no bias), summed: the same function as one convolution of the
         stacked fields, kept apart so that a trained one-channel encoder extends to more
-        channels by adding zero-initialised branches (:meth:`ShapeNet.from_one_channel`).
+        channels by adding zero-initialised branches (:meth:`ShapeNet.load_one_channel`).
     """
 
     def __init__(self, width: int = 4, n_scalar: int = 16, n_spin2: int = 8,
@@ -223,24 +273,18 @@ class ShapeNet(nn.Module):
     def load_one_channel(self, state_dict) -> None:
         """Load a trained one-channel network's weights into this network, with the
         branches of the further channels set to zero: the result computes exactly what
-        the one-channel network did, and a finetune teaches it to use the new channels."""
-        mode = self.training
-        self.eval()  # e2cnn keeps the expanded filters in the state of eval-mode modules
-        missing, unexpected = self.load_state_dict(state_dict, strict=False)
-        bad = [k for k in missing if not k.startswith("galaxy.extra_in.")]
-        if bad or unexpected:
-            raise ConfigError("shape-net weights", f"missing {bad}, unexpected {unexpected}",
-                              "a one-channel shape network of the same architecture")
+        the one-channel network did, and a finetune teaches it to use the new channels.
+        The PSF encoder is not taken from ``state_dict`` (this network's own, frozen, is
+        kept).  Leaves the network in eval mode."""
         with torch.no_grad():
             for conv in self.galaxy.extra_in:
                 conv.weights.zero_()
-                conv.train(True)  # drop, then rebuild, the cached filter
-                conv.train(False)
-        self.train(mode)
+        load_weights(self, state_dict, kind="shape-net", where="shape-net weights",
+                     may_lack="galaxy.extra_in.")
 
     def forward(self, image, psf, extra):
-        """``image`` (B, 1, 65, 65) normalised reconstruction, ``psf`` (B, 1, 65, 65),
-        ``extra`` (B, n_extra) → ``e`` (B, 2)."""
+        """``image`` (B, in_channels, 65, 65) from :func:`shape_inputs`, ``psf``
+        (B, 1, 65, 65), ``extra`` (B, n_extra) → ``e`` (B, 2)."""
         sg, vg = self.galaxy(image)
         with torch.no_grad():
             sp, vp = self.psf(psf)
@@ -275,6 +319,7 @@ class ShapeNetEnsemble(nn.Module):
         self.in_channels = chans.pop()
 
     def forward(self, image, psf, extra):
+        """As :meth:`ShapeNet.forward`: the mean of the members' ``e`` (B, 2)."""
         return torch.stack([m(image, psf, extra) for m in self.members]).mean(dim=0)
 
 
@@ -301,7 +346,10 @@ def shape_inputs(image, data_step=None):
     (B, 65, 65: HQS's last data-consistent image, σ units), both divided by the
     reconstruction's peak, (B, 2, 65, 65) -- and the extra invariants
     ``(log peak, asinh(flux / 10))`` of the reconstruction, (B, 2).  A non-positive peak
-    is clipped to 1e-6 (the caller flags such sources).
+    is clipped to 1e-6 (the caller flags such sources).  The data step shares the
+    reconstruction's scale, so a faint reconstruction makes its noise large: the first
+    layer's batch normalisation absorbs the scale, and sources below the detection
+    threshold (5σ dirty peak, where this would matter) are flagged, not measured.
     """
     peak = image.amax(dim=(-2, -1)).clamp_min(1e-6)
     flux = image.sum(dim=(-2, -1))

@@ -81,7 +81,9 @@ class _Loop:
         if self.ckpt.is_file():
             rec = torch.load(self.ckpt, map_location="cpu", weights_only=False)
             if rec.get("identity") == identity:
-                net.load_state_dict(rec["net"])
+                from .networks import load_weights
+
+                load_weights(net, rec["net"], where=str(self.ckpt))
                 self.opt.load_state_dict(rec["opt"])
                 self.start, self.history = rec["step"], rec["history"]
                 self.seconds = rec.get("seconds", 0.0)
@@ -446,6 +448,8 @@ def train_shape_net(data, out, *, stage="noiseless", steps=2000, batch=64, lr=1e
         arch = dict(arch or DEFAULT_ARCH["shape-net"])
         if in_channels is not None:
             arch["in_channels"] = int(in_channels)
+        if arch.get("in_channels", 1) not in (1, 2):
+            raise ConfigError("--arch in_channels", arch["in_channels"], "1 or 2")
         net = build("shape-net", arch, psf_encoder=ae.encoder).to(dev)
         images = data.true_sigma_units(np.arange(len(data)))
         if arch.get("in_channels", 1) == 2:
@@ -542,6 +546,10 @@ def make_ensemble(members, out, *, command="") -> dict:
     if len(dirs) < 2:
         raise ConfigError("--members", ",".join(map(str, members)),
                           "two or more model directories")
+    o = Path(out)
+    if any(o.resolve() == d.resolve() for d in dirs):
+        raise ConfigError("--out", str(out), "a directory that is not one of the members "
+                          "(their shape-net.pt would be overwritten)")
     for d in dirs:
         for part in SHARED_PARTS:
             if not (d / part).is_file():
@@ -556,18 +564,28 @@ def make_ensemble(members, out, *, command="") -> dict:
         net, info, arch = load_component(d, "shape-net", psf_encoder=ae.encoder)
         if "members" in arch:
             raise DatasetError(f"ensemble member {d}: shape-net.pt is itself an ensemble")
+        for part, key in (("denoiser.pt", "denoiser_sha256"),
+                          ("psf-encoder.pt", "psf_encoder_sha256")):
+            want = info.get(key)
+            if want is not None and not _sha(d / part).startswith(str(want)[:16]):
+                raise DatasetError(f"ensemble member {d}: its shape network was trained "
+                                   f"with another {part} than the one in {d}")
+        if archs and arch.get("in_channels", 1) != archs[0].get("in_channels", 1):
+            raise DatasetError(f"ensemble member {d}: in_channels "
+                               f"{arch.get('in_channels', 1)}, {dirs[0]} has "
+                               f"{archs[0].get('in_channels', 1)}")
         nets.append(net)
         infos.append({**info, "model_dir": str(d), "sha256": _sha(d / "shape-net.pt")})
         archs.append(arch)
-    from .networks import build
+    from .networks import build, load_weights
 
-    ens = build("shape-net", {"members": archs}, psf_encoder=ae.encoder).eval()
+    ens = build("shape-net", {"members": archs}, psf_encoder=ae.encoder)
     for dst, src in zip(ens.members, nets, strict=True):
-        dst.load_state_dict(src.state_dict())
-    o = Path(out)
+        load_weights(dst, src.state_dict(), kind="shape-net", where="ensemble member")
+    ens.eval()
     o.mkdir(parents=True, exist_ok=True)
-    if o.resolve() != dirs[0].resolve():
-        for part in (*SHARED_PARTS, "manifest.json"):
+    for part in (*SHARED_PARTS, "manifest.json"):
+        if (dirs[0] / part).is_file():  # (a member without a manifest gets a new one)
             shutil.copyfile(dirs[0] / part, o / part)
     first = infos[0]
     info = {"command": command, "stage": "ensemble", "members": infos,

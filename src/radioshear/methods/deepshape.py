@@ -5,9 +5,11 @@ Section 3.1.3 of the reference.  For each source:
 1. the dirty image and the PSF (cut to N×N) are put in units of the source's noise RMS σ;
 2. HQS with the trained DRUNet denoiser reconstructs the sky
    (:func:`radioshear.learn.hqs.reconstruct`, schedule from the model's ``hqs.json``);
-3. the 65×65 crop of the reconstruction and of the PSF go through the shape network
-   (:class:`radioshear.learn.networks.ShapeNet`), which returns ``(e1, e2)`` -- a reduced
-   shear in radioshear's convention, trained with an MSE loss (so, like any regression,
+3. the 65×65 crops of the reconstruction (and, for a two-channel network, of HQS's last
+   data-consistent image) and of the PSF go through the shape network
+   (:class:`radioshear.learn.networks.ShapeNet`, or the mean of an ensemble of them,
+   :class:`~radioshear.learn.networks.ShapeNetEnsemble`), which returns ``(e1, e2)`` --
+   a reduced shear in radioshear's convention, trained with an MSE loss (so, like any regression,
    an estimate of the posterior mean of g under the training population).
 
 The model is the one shipped in ``radioshear/methods/data/deepshape`` (see its
