@@ -9,8 +9,8 @@ Section 3.1.3 of the reference.  For each source:
    data-consistent image) and of the PSF go through the shape network
    (:class:`radioshear.learn.networks.ShapeNet`, or the mean of an ensemble of them,
    :class:`~radioshear.learn.networks.ShapeNetEnsemble`), which returns ``(e1, e2)`` --
-   a reduced shear in radioshear's convention, trained with an MSE loss (so, like any regression,
-   an estimate of the posterior mean of g under the training population).
+   a reduced shear in radioshear's convention, trained with an MSE loss (so, like any
+   regression, an estimate of the posterior mean of g under the training population).
 
 The model is the one shipped in ``radioshear/methods/data/deepshape`` (see its
 ``manifest.json``) unless ``model=DIR`` names another (``radioshear bench --methods
