@@ -529,3 +529,25 @@ def test_train_cli_errors_are_one_line(capsys, tmp_path):
                  "--out", str(tmp_path / "e")]) == 2
     err = capsys.readouterr().err
     assert "not found" in err and err.count("\n") == 1
+
+
+def test_mirror_average_makes_the_method_mirror_equivariant(tiny_set):
+    """With ``mirror=True`` (the group D4) a mirror image y → −y of the sky (dirty image
+    and PSF) gives (e1, −e2) exactly; the plain C4 average does not promise it."""
+    from radioshear.methods import get_method
+
+    def mirrored(o):
+        flip = lambda a: hqs.mirror_about_centre(torch.from_numpy(a)).numpy()  # noqa: E731
+        return dataclasses.replace(o, dirty=flip(o.dirty), psf=flip(o.psf))
+
+    x = torch.arange(16.0).reshape(4, 4)
+    assert torch.equal(hqs.mirror_about_centre(x)[2], x[2])  # the centre row stays
+    assert torch.equal(hqs.mirror_about_centre(hqs.mirror_about_centre(x)), x)
+    obs = _observations(tiny_set, [4, 5])
+    m = get_method("deepshape", mirror=True, batch_size=2)
+    e = np.array([[r.e1, r.e2] for r in m.measure_many(obs)])
+    em = np.array([[r.e1, r.e2] for r in m.measure_many([mirrored(o) for o in obs])])
+    np.testing.assert_allclose(em, e * [1, -1], atol=2e-5)
+    assert np.abs(e).max() > 1e-3
+    with pytest.raises(ConfigError, match="deepshape.mirror"):
+        get_method("deepshape", mirror="yes")

@@ -34,7 +34,8 @@ from ..errors import ConfigError
 from . import require_torch
 from .trainset import DENOISE_CROP
 
-__all__ = ["HQSSchedule", "psf_transfer", "data_step", "reconstruct", "rotate_about_centre"]
+__all__ = ["HQSSchedule", "psf_transfer", "data_step", "reconstruct", "rotate_about_centre",
+           "mirror_about_centre"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,3 +157,11 @@ def rotate_about_centre(x, k: int):
     y = torch.rot90(x, k, dims=(-2, -1))
     shift = {0: (0, 0), 1: (1, 0), 2: (1, 1), 3: (0, 1)}[k]
     return torch.roll(y, shifts=shift, dims=(-2, -1)) if any(shift) else y
+
+
+def mirror_about_centre(x):
+    """Mirror the last-but-one axis (y → −y) of ``x`` about pixel ``N/2`` on the periodic
+    N×N grid: ``out[i] = x[(N - i) mod N]``, an exact permutation fixing the centre row.
+    An ellipticity turns to ``(e1, −e2)``."""
+    torch = require_torch()
+    return torch.roll(torch.flip(x, dims=(-2,)), shifts=1, dims=-2)

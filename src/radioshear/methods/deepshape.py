@@ -85,24 +85,30 @@ class DeepShape(ShapeMethod):
         equivariant already, the DRUNet denoiser is not: the group average makes the
         whole method exactly equivariant to 90° rotations and averages the denoiser's
         orientation-dependent errors, for 4× the reconstruction time.
+    mirror : bool
+        Also average over the mirror images (y → −y, ``e2`` → −``e2``): the group D4 with
+        ``rotations=4`` (exact equivariance to mirrors as well), for 2× the time.
     """
 
     needs_visibilities = False
 
     def __init__(self, model=None, device=None, batch_size: int = 8, threads=None,
-                 rotations: int = DEFAULT_ROTATIONS):
+                 rotations: int = DEFAULT_ROTATIONS, mirror: bool = False):
         if not isinstance(batch_size, int) or batch_size < 1:
             raise ConfigError("deepshape.batch_size", batch_size, "a positive integer")
         if rotations not in (1, 4):
             raise ConfigError("deepshape.rotations", rotations, "1 or 4")
+        if not isinstance(mirror, bool):
+            raise ConfigError("deepshape.mirror", mirror, "true or false")
         self.rotations = rotations
+        self.mirror = mirror
         from ..learn.modeldir import model_id
 
         self.batch_size = batch_size
         # model_id (a hash of the weights and schedule) keys resumable bench/shear runs,
         # so that retrained weights are never mixed with results of the old ones
         self.options = {"model": None if model is None else str(model), "device": device,
-                        "batch_size": batch_size, "rotations": rotations,
+                        "batch_size": batch_size, "rotations": rotations, "mirror": mirror,
                         "model_id": model_id(model)}
         self._threads = threads
         self._model = None
@@ -177,7 +183,7 @@ class DeepShape(ShapeMethod):
     def _batch(self, observations) -> list[ShapeResult]:
         import torch
 
-        from ..learn.hqs import reconstruct, rotate_about_centre
+        from ..learn.hqs import mirror_about_centre, reconstruct, rotate_about_centre
         from ..learn.networks import shape_inputs
         from ..learn.trainset import DENOISE_CROP, SHAPE_CROP, crop_center
 
@@ -196,9 +202,14 @@ class DeepShape(ShapeMethod):
             # then cut to N×N: the N×N cut holds offsets -N/2 … N/2-1, which a rotation
             # does not map to itself, so rotating the cut would not be the PSF of the
             # rotated sky (it differs in the sidelobes N/2 away)
-            d = torch.cat([rotate_about_centre(d, k) for k in range(self.rotations)])
-            p = torch.cat([crop_center(rotate_about_centre(p2, k), n)
-                           for k in range(self.rotations)])
+            group = [(k, f) for f in ((False, True) if self.mirror else (False,))
+                     for k in range(self.rotations)]
+
+            def act(x, k, f):  # mirror first, then rotate
+                return rotate_about_centre(mirror_about_centre(x) if f else x, k)
+
+            d = torch.cat([act(d, k, f) for k, f in group])
+            p = torch.cat([crop_center(act(p2, k, f), n) for k, f in group])
             if m.shape_net.in_channels == 2:
                 z, xk = (crop_center(t, SHAPE_CROP) for t in
                          reconstruct(d, p, m.denoiser, m.schedule, return_data_step=True))
@@ -208,9 +219,9 @@ class DeepShape(ShapeMethod):
                 x, extra = shape_inputs(z)
             pc = crop_center(p, SHAPE_CROP)[:, None]
             e_all = m.shape_net(x, pc, extra).cpu().numpy().astype(float)
-            # a 90° rotation turns a spin-2 quantity by 180°: undo with (-1)^k
-            sign = np.repeat((-1.0) ** np.arange(self.rotations), nb)[:, None]
-            e = (sign * e_all).reshape(self.rotations, nb, 2).mean(axis=0)
+            # a 90° rotation turns a spin-2 quantity by 180°, (-1)^k; a mirror negates e2
+            sign = np.repeat([[(-1.0) ** k, (-1.0) ** (k + f)] for k, f in group], nb, axis=0)
+            e = (sign * e_all).reshape(len(group), nb, 2).mean(axis=0)
             peak = z[:nb].amax(dim=(-2, -1)).cpu().numpy().astype(float)
             flux = z[:nb].sum(dim=(-2, -1)).cpu().numpy().astype(float)
         det = crop_center(dirty, DENOISE_CROP).max(axis=(-2, -1))
