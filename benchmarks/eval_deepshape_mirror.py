@@ -24,10 +24,11 @@ def main() -> None:
             d = json.loads(f.read_text())
             e += d["e"]
             g += d["g"]
-        e, g = np.array(e), np.array(g)
-        rho = [np.corrcoef(e[:, k], g[:, k])[0, 1] for k in (0, 1)]
-        print(f"{len(e)} sources: RMSE {np.sqrt(((e - g) ** 2).mean(0)).round(4)}, "
-              f"rho {np.round(rho, 5)}")
+        from radioshear.metrics import shape_metrics
+
+        met = shape_metrics(g, e, np.zeros(len(e), int), [])
+        print(f"{len(e)} sources: RMSE {np.round(met['rmse'], 4)}, "
+              f"rho {np.round(met['pearson'], 5)}")
         return
     if len(sys.argv) != 6:
         sys.exit(__doc__)

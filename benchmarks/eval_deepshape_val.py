@@ -22,6 +22,7 @@ def main() -> None:
 
     from radioshear.learn.trainset import TrainSet
     from radioshear.methods import get_method
+    from radioshear.metrics import shape_metrics
     from radioshear.observation import Observation
 
     train, model = sys.argv[1], sys.argv[2]
@@ -45,9 +46,9 @@ def main() -> None:
         t0 = time.perf_counter()
         res = m.measure_many(obs)
         dt = (time.perf_counter() - t0) / len(obs)
-        e = np.array([[r.e1, r.e2] for r in res])
-        rmse = np.sqrt(((e - g) ** 2).mean(0))
-        rho = [np.corrcoef(e[:, k], g[:, k])[0, 1] for k in (0, 1)]
+        met = shape_metrics(g, [[r.e1, r.e2] for r in res], [r.flag for r in res],
+                            [r.seconds for r in res])
+        rmse, rho = np.array(met["rmse"]), np.array(met["pearson"])
         print(f"rotations {rot}: RMSE {rmse.round(4)}, rho {np.round(rho, 4)}, "
               f"{dt:.3f} s/source ({len(obs)} validation galaxies)")
 

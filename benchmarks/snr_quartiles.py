@@ -21,6 +21,8 @@ def main() -> None:
 
     from astropy.table import Table
 
+    from radioshear.metrics import shape_metrics
+
     if len(sys.argv) < 2:
         sys.exit(__doc__)
     for p in sys.argv[1:]:
@@ -44,10 +46,10 @@ def main() -> None:
             if sel.sum() < 3:
                 print(f"| {path} | {name} | {sel.sum()} | – | – | – | – |")
                 continue
-            e = np.stack([np.asarray(t["e1"])[sel], np.asarray(t["e2"])[sel]], 1)
-            g = np.stack([np.asarray(t["e1_true"])[sel], np.asarray(t["e2_true"])[sel]], 1)
-            rmse = np.sqrt(((e - g) ** 2).mean(0))
-            rho = [np.corrcoef(e[:, k], g[:, k])[0, 1] for k in (0, 1)]
+            rows = t[sel]
+            met = shape_metrics(np.stack([rows["e1_true"], rows["e2_true"]], 1),
+                                np.stack([rows["e1"], rows["e2"]], 1), rows["flag"], [])
+            rmse, rho = met["rmse"], met["pearson"]
             print(f"| {path} | {name} | {sel.sum()} | {rmse[0]:.4f} | {rmse[1]:.4f} | "
                   f"{rho[0]:.4f} | {rho[1]:.4f} |")
 

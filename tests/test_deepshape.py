@@ -263,26 +263,37 @@ def test_training_writes_every_part_with_provenance(tiny_model):
     assert len(search) == 3 and all(math.isfinite(r["score"]) for r in search)
 
 
+def _killed_after_first_checkpoint(monkeypatch, train, *args, **kw):
+    """Run ``train`` until its first checkpoint is written, then interrupt it."""
+    save = training._Loop._save
+
+    def killed(self, step):
+        save(self, step)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(training._Loop, "_save", killed)
+    with pytest.raises(KeyboardInterrupt):
+        train(*args, **kw)
+    monkeypatch.setattr(training._Loop, "_save", save)
+
+
+def _assert_same_weights(path_a, path_b):
+    a = torch.load(path_a, weights_only=True)["state_dict"]
+    b = torch.load(path_b, weights_only=True)["state_dict"]
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)
+
+
 def test_interrupted_training_resumes_bit_identically(tiny_set, tmp_path, monkeypatch):
     kw = {"steps": 4, "batch": 4, "progress": False, "checkpoint_every": 2,
           "arch": TINY["denoiser"]}
     training.train_denoiser(tiny_set, tmp_path / "a", **kw)
-    save = training._Loop._save
-
-    def killed_after_first_checkpoint(self, step):
-        save(self, step)
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(training._Loop, "_save", killed_after_first_checkpoint)
-    with pytest.raises(KeyboardInterrupt):
-        training.train_denoiser(tiny_set, tmp_path / "b", **kw)
-    monkeypatch.setattr(training._Loop, "_save", save)
+    _killed_after_first_checkpoint(monkeypatch, training.train_denoiser, tiny_set,
+                                   tmp_path / "b", **kw)
     assert not (tmp_path / "b" / "denoiser.pt").exists()
     training.train_denoiser(tiny_set, tmp_path / "b", **kw)
-    a = torch.load(tmp_path / "a" / "denoiser.pt", weights_only=True)["state_dict"]
-    b = torch.load(tmp_path / "b" / "denoiser.pt", weights_only=True)["state_dict"]
-    for k in a:
-        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)
+    _assert_same_weights(tmp_path / "a" / "denoiser.pt", tmp_path / "b" / "denoiser.pt")
     # a checkpoint of a different training is not silently continued
     with pytest.raises(ConfigError, match="checkpoint"):
         training.train_denoiser(tiny_set, tmp_path / "b", **{**kw, "steps": 6})
@@ -440,22 +451,10 @@ def test_interrupted_two_channel_finetune_resumes_bit_identically(tiny_model, ti
     for d in ("a", "b"):
         shutil.copytree(tiny_model, tmp_path / d, ignore=shutil.ignore_patterns("checkpoints"))
     training.train_shape_net(tiny_set, tmp_path / "a", **kw)
-    save = training._Loop._save
-
-    def killed_after_first_checkpoint(self, step):
-        save(self, step)
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(training._Loop, "_save", killed_after_first_checkpoint)
-    with pytest.raises(KeyboardInterrupt):
-        training.train_shape_net(tiny_set, tmp_path / "b", **kw)
-    monkeypatch.setattr(training._Loop, "_save", save)
+    _killed_after_first_checkpoint(monkeypatch, training.train_shape_net, tiny_set,
+                                   tmp_path / "b", **kw)
     training.train_shape_net(tiny_set, tmp_path / "b", **kw)
-    a = torch.load(tmp_path / "a" / "shape-net.pt", weights_only=True)["state_dict"]
-    b = torch.load(tmp_path / "b" / "shape-net.pt", weights_only=True)["state_dict"]
-    assert a.keys() == b.keys()
-    for k in a:
-        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)
+    _assert_same_weights(tmp_path / "a" / "shape-net.pt", tmp_path / "b" / "shape-net.pt")
 
 
 def test_shipped_model_measures_simulated_sources(tiny_set):

@@ -31,7 +31,8 @@ from pathlib import Path
 from ..errors import DatasetError
 from . import require_torch
 
-__all__ = ["SHIPPED_MODEL", "COMPONENTS", "model_id", "save_component", "load_component",
+__all__ = ["SHIPPED_MODEL", "COMPONENTS", "TRAINED_WITH", "model_id", "file_sha",
+           "check_trained_with", "save_component", "load_component",
            "load_schedule", "save_schedule", "update_manifest", "DeepShapeModel"]
 
 SHIPPED_MODEL = Path(__file__).resolve().parent.parent / "methods" / "data" / "deepshape"
@@ -63,6 +64,38 @@ def model_id(model_dir=None) -> str:
         h.update(name.encode())
         h.update(f.read_bytes())
     return h.hexdigest()[:12]
+
+
+def file_sha(path) -> str:
+    """The first 16 hex digits of a file's SHA-256: how a part of a model is identified
+    in another part's ``info`` (and in cache keys)."""
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+#: The parts a shape network is trained against, and the ``info`` key recording each
+#: one's :func:`file_sha`.
+TRAINED_WITH = (("denoiser.pt", "denoiser_sha256"), ("psf-encoder.pt", "psf_encoder_sha256"))
+
+
+def check_trained_with(model_dir, info: dict, where: str) -> None:
+    """Raise :class:`DatasetError` (naming ``where``) unless ``model_dir``'s denoiser and
+    PSF encoder are the ones the shape network with ``info`` was trained with (parts
+    that ``info`` does not record are not checked)."""
+    for part, key in TRAINED_WITH:
+        want = info.get(key)
+        if want is None:
+            continue
+        if not (isinstance(want, str) and len(want) >= 12):
+            raise DatasetError(f"{where}: shape-net.pt records {key} = {want!r}, expected "
+                               "a sha256 hex digest")
+        have = file_sha(Path(model_dir) / part)
+        if not have.startswith(want[:len(have)]):
+            raise DatasetError(
+                f"{where}: {part} is not the one the shape network was trained with "
+                f"(sha256 {have[:12]}…, expected {want[:12]}…); restore it or train the "
+                "shape network again")
 
 
 def _atomic_write_bytes(path: Path, writer) -> None:
@@ -187,21 +220,7 @@ class DeepShapeModel:
                 f"reconstructions with the HQS schedule {tuned}, but hqs.json holds "
                 f"{self.schedule.to_dict()}; fine-tune again (`radioshear train shape-net "
                 f"--stage finetune`) or restore hqs.json")
-        import hashlib
-
-        for part, key in (("denoiser.pt", "denoiser_sha256"),
-                          ("psf-encoder.pt", "psf_encoder_sha256")):
-            want = self.shape_info.get(key)  # the parts the shape network was trained with
-            if want is None:
-                continue
-            if not (isinstance(want, str) and len(want) >= 12):
-                raise DatasetError(f"DeepShape model {self.model_dir}: shape-net.pt records "
-                                   f"{key} = {want!r}, expected a sha256 hex digest")
-            have = hashlib.sha256((self.model_dir / part).read_bytes()).hexdigest()
-            if have[:len(want)] != want:
-                raise DatasetError(
-                    f"DeepShape model {self.model_dir}: {part} is not the one the shape "
-                    f"network was trained with (sha256 {have[:12]}…, expected "
-                    f"{want[:12]}…); restore it or train the shape network again")
+        check_trained_with(self.model_dir, self.shape_info,
+                           f"DeepShape model {self.model_dir}")
         for p in (*self.denoiser.parameters(), *self.shape_net.parameters()):
             p.requires_grad_(False)

@@ -303,7 +303,7 @@ class ShapeNetEnsemble(nn.Module):
 
     Members trained from different seeds (or data) make partly independent errors, and
     the mean of exactly equivariant estimates is exactly equivariant.  The shape network
-    costs ≈ 3 % of DeepShape's time (HQS is the rest), so members are nearly free at
+    costs ≈ 10 % of DeepShape's time (HQS is the rest), so members are cheap at
     inference.  ``members`` are the architecture arguments of each :class:`ShapeNet`
     (all with the same ``in_channels``); they share the frozen PSF encoder.
     """

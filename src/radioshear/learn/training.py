@@ -29,6 +29,7 @@ import numpy as np
 from ..errors import ConfigError, DatasetError
 from ..provenance import git_revision
 from . import require_torch, torch_device
+from .modeldir import file_sha
 from .trainset import DENOISE_CROP, SHAPE_CROP, TrainSet, crop_center
 
 torch = require_torch()
@@ -196,12 +197,6 @@ def _identity(kind, data, arch, steps, batch, lr, seed, extra=None):
     return json.dumps({"kind": kind, "data": data.fingerprint, "arch": arch, "steps": steps,
                        "batch": batch, "lr": lr, "seed": seed, **(extra or {})},
                       sort_keys=True, default=str)
-
-
-def _sha(path) -> str:
-    import hashlib
-
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
 def _setup(seed, threads):
@@ -399,7 +394,7 @@ def cached_reconstructions(data: TrainSet, model_dir, *, batch=64, device=None,
     stem = "reconstructions-2ch" if data_step else "reconstructions"
     cache, key = ckpt / f"{stem}.npy", ckpt / f"{stem}.json"
     ident = {"data": data.fingerprint, "schedule": sched.to_dict(),
-             "denoiser": _sha(Path(model_dir) / "denoiser.pt")}
+             "denoiser": file_sha(Path(model_dir) / "denoiser.pt")}
     if cache.is_file() and key.is_file() and json.loads(key.read_text()) == ident:
         return np.load(cache), sched
     images = reconstruct_set(data, np.arange(len(data)), den, sched, batch=batch,
@@ -471,14 +466,14 @@ def train_shape_net(data, out, *, stage="noiseless", steps=2000, batch=64, lr=1e
             wider.load_one_channel(net.state_dict())
             net = wider.to(dev)
         extra["previous_stage"] = prev
-        extra["init"] = {"file": f"{init}.pt", "sha256": _sha(Path(out) / f"{init}.pt")}
+        extra["init"] = {"file": f"{init}.pt", "sha256": file_sha(Path(out) / f"{init}.pt")}
         images, sched = cached_reconstructions(data, out, batch=recon_batch, device=dev,
                                                progress=progress,
                                                data_step=arch.get("in_channels", 1) == 2)
         extra["schedule"] = sched.to_dict()
-        extra["denoiser_sha256"] = _sha(Path(out) / "denoiser.pt")
+        extra["denoiser_sha256"] = file_sha(Path(out) / "denoiser.pt")
     # the shape network's file does not hold the frozen PSF encoder: record which one
-    extra["psf_encoder_sha256"] = _sha(Path(out) / "psf-encoder.pt")
+    extra["psf_encoder_sha256"] = file_sha(Path(out) / "psf-encoder.pt")
     extra["in_channels"] = int(arch.get("in_channels", 1))
     psfs = crop_center(data.data["psf"], SHAPE_CROP).astype(np.float32)
     pt = data.data["pointing"]
@@ -540,7 +535,7 @@ def make_ensemble(members, out, *, command="") -> dict:
     """
     import shutil
 
-    from .modeldir import load_component, save_component
+    from .modeldir import check_trained_with, load_component, save_component
 
     dirs = [Path(m) for m in members]
     if len(dirs) < 2:
@@ -554,7 +549,10 @@ def make_ensemble(members, out, *, command="") -> dict:
         for part in SHARED_PARTS:
             if not (d / part).is_file():
                 raise DatasetError(f"ensemble member {d}: {part} not found")
-            if _sha(d / part) != _sha(dirs[0] / part):
+    ref = {part: file_sha(dirs[0] / part) for part in SHARED_PARTS}
+    for d in dirs[1:]:
+        for part in SHARED_PARTS:
+            if file_sha(d / part) != ref[part]:
                 raise DatasetError(f"ensemble member {d}: {part} differs from {dirs[0]}'s "
                                    "(members must share the denoiser, PSF encoder and "
                                    "schedule)")
@@ -564,18 +562,13 @@ def make_ensemble(members, out, *, command="") -> dict:
         net, info, arch = load_component(d, "shape-net", psf_encoder=ae.encoder)
         if "members" in arch:
             raise DatasetError(f"ensemble member {d}: shape-net.pt is itself an ensemble")
-        for part, key in (("denoiser.pt", "denoiser_sha256"),
-                          ("psf-encoder.pt", "psf_encoder_sha256")):
-            want = info.get(key)
-            if want is not None and not _sha(d / part).startswith(str(want)[:16]):
-                raise DatasetError(f"ensemble member {d}: its shape network was trained "
-                                   f"with another {part} than the one in {d}")
+        check_trained_with(d, info, f"ensemble member {d}")
         if archs and arch.get("in_channels", 1) != archs[0].get("in_channels", 1):
             raise DatasetError(f"ensemble member {d}: in_channels "
                                f"{arch.get('in_channels', 1)}, {dirs[0]} has "
                                f"{archs[0].get('in_channels', 1)}")
         nets.append(net)
-        infos.append({**info, "model_dir": str(d), "sha256": _sha(d / "shape-net.pt")})
+        infos.append({**info, "model_dir": str(d), "sha256": file_sha(d / "shape-net.pt")})
         archs.append(arch)
     from .networks import build, load_weights
 
@@ -593,8 +586,8 @@ def make_ensemble(members, out, *, command="") -> dict:
             "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
             **{k: first.get(k) for k in ("schedule", "image_size", "pixel_scale_arcsec",
                                          "in_channels")},
-            "denoiser_sha256": _sha(dirs[0] / "denoiser.pt"),
-            "psf_encoder_sha256": _sha(dirs[0] / "psf-encoder.pt")}
+            "denoiser_sha256": ref["denoiser.pt"],
+            "psf_encoder_sha256": ref["psf-encoder.pt"]}
     for k in ("schedule", "image_size", "pixel_scale_arcsec"):
         if any(i.get(k) != first.get(k) for i in infos):
             raise DatasetError(f"ensemble members disagree on {k}: "
