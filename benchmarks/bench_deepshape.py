@@ -63,12 +63,12 @@ def main() -> None:
                 psf = torch.from_numpy(np.stack([o.psf_n for o in grp]).astype(np.float32))
                 with torch.no_grad():
                     t1 = time.perf_counter()
-                    two = model.shape_net.in_channels == 2
+                    nc = model.shape_net.in_channels
                     r = reconstruct(d, psf, model.denoiser, model.schedule,
-                                    return_data_step=two)
+                                    return_data_step=nc >= 2)
                     t2 = time.perf_counter()
-                    x, ex = (shape_inputs(*(crop_center(t, SHAPE_CROP) for t in r)) if two
-                             else shape_inputs(crop_center(r, SHAPE_CROP)))
+                    ims = (r if nc >= 2 else (r,)) + ((d,) if nc == 3 else ())
+                    x, ex = shape_inputs(*(crop_center(t, SHAPE_CROP) for t in ims))
                     model.shape_net(x, crop_center(psf, SHAPE_CROP)[:, None], ex)
                     t3 = time.perf_counter()
                 tr += t2 - t1

@@ -141,7 +141,7 @@ def test_two_channel_shape_net_is_equivariant_and_extends_a_one_channel_net_exac
     with torch.no_grad():  # random second-channel weights: still exactly equivariant
         torch.testing.assert_close(two(_rot(img), _rot(psf), extra), -two(img, psf, extra),
                                    atol=1e-5, rtol=1e-4)
-    two.load_one_channel(one.state_dict())
+    two.load_fewer_channels(one.state_dict())
     with torch.no_grad():
         torch.testing.assert_close(two(img, psf, extra), one(img[:, :1], psf, extra),
                                    rtol=0, atol=1e-6)
@@ -149,7 +149,7 @@ def test_two_channel_shape_net_is_equivariant_and_extends_a_one_channel_net_exac
     two(img, psf, extra).sum().backward()
     assert two.galaxy.extra_in[0].weights.grad.abs().sum() > 0  # the new branch learns
     with pytest.raises(DatasetError, match="shape-net weights"):
-        two.load_one_channel({"galaxy.bogus": torch.zeros(1)})
+        two.load_fewer_channels({"galaxy.bogus": torch.zeros(1)})
     with pytest.raises(ConfigError, match="encoder input"):
         one(img, psf, extra)  # two channels into a one-channel network
 
@@ -294,9 +294,15 @@ def test_interrupted_training_resumes_bit_identically(tiny_set, tmp_path, monkey
     assert not (tmp_path / "b" / "denoiser.pt").exists()
     training.train_denoiser(tiny_set, tmp_path / "b", **kw)
     _assert_same_weights(tmp_path / "a" / "denoiser.pt", tmp_path / "b" / "denoiser.pt")
-    # a checkpoint of a different training is not silently continued
-    with pytest.raises(ConfigError, match="checkpoint"):
-        training.train_denoiser(tiny_set, tmp_path / "b", **{**kw, "steps": 6})
+    # an unfinished checkpoint of a different training is not silently continued ...
+    _killed_after_first_checkpoint(monkeypatch, training.train_denoiser, tiny_set,
+                                   tmp_path / "c", **kw)
+    with pytest.raises(ConfigError, match="unfinished training"):
+        training.train_denoiser(tiny_set, tmp_path / "c", **{**kw, "steps": 6})
+    # ... while a finished one (its results saved) gives way to a new training
+    training.train_denoiser(tiny_set, tmp_path / "b", **{**kw, "steps": 6})
+    man = json.loads((tmp_path / "b" / "manifest.json").read_text())["denoiser"]
+    assert man["steps"] == 6
 
 
 def test_tiny_model_measures_through_the_method_interface(tiny_model, tiny_set):
@@ -327,6 +333,52 @@ def test_two_channel_finetune_from_a_one_channel_model(tiny_model, tiny_set, tmp
     with pytest.raises(ConfigError, match="--in-channels"):  # 2 → 1 is not an extension
         training.train_shape_net(tiny_set, out, stage="finetune", init="shape-net", steps=2,
                                  in_channels=1, **kw)
+    # and on to three channels (the dirty image too): no new cache, the same interface
+    ref = get_method("deepshape", model=out, batch_size=2).measure_many(
+        _observations(tiny_set, [4, 5]))
+    training.train_shape_net(tiny_set, out, stage="finetune", init="shape-net", steps=2,
+                             in_channels=3, **kw)
+    man = json.loads((out / "manifest.json").read_text())["shape-net"]
+    assert man["in_channels"] == 3 and man["previous_stage"]["in_channels"] == 2
+    assert not list((out / "checkpoints").glob("reconstructions-3ch*"))
+    m3 = get_method("deepshape", model=out, batch_size=2)
+    assert m3.model.shape_net.in_channels == 3
+    res = m3.measure_many(_observations(tiny_set, [4, 5]))
+    assert [r.flag for r in res] == [0, 0] and all(math.isfinite(r.e1) for r in res)
+    assert [r.e1 for r in res] != [r.e1 for r in ref]  # the third channel is read
+    with pytest.raises(ConfigError, match="--in-channels"):
+        training.train_shape_net(tiny_set, out, stage="finetune", init="shape-net", steps=2,
+                                 in_channels=4, **kw)
+
+
+def test_three_channel_net_extends_a_two_channel_net_exactly_and_is_equivariant():
+    from radioshear.learn.networks import shape_inputs
+
+    torch.manual_seed(6)
+    ae = PSFAutoencoder(width=1, n_scalar=2, n_spin2=1, hidden=8)
+    two = ShapeNet(ae.encoder, width=1, n_scalar=2, n_spin2=2, hidden=8, in_channels=2)
+    with torch.no_grad():
+        two.galaxy.extra_in[0].weights.normal_()
+    two.eval()
+    three = ShapeNet(ae.encoder, width=1, n_scalar=2, n_spin2=2, hidden=8, in_channels=3)
+    ims = [torch.rand(3, 65, 65) for _ in range(3)]
+    x, extra = shape_inputs(*ims)
+    assert x.shape == (3, 3, 65, 65)
+    torch.testing.assert_close(x[:, 2], ims[2] / ims[0].amax(dim=(-2, -1))[:, None, None])
+    psf = torch.rand(3, 1, 65, 65)
+    three.load_fewer_channels(two.state_dict())
+    with torch.no_grad():
+        torch.testing.assert_close(three(x, psf, extra), two(x[:, :2], psf, extra),
+                                   rtol=0, atol=1e-6)
+        three.galaxy.extra_in[1].weights.normal_()
+        torch.testing.assert_close(three(_rot(x), _rot(psf), extra), -three(x, psf, extra),
+                                   atol=1e-5, rtol=1e-4)
+    with pytest.raises(DatasetError, match="shape-net weights"):  # 3 → 2 is not a subset
+        two.load_fewer_channels(three.state_dict())
+    with pytest.raises(ConfigError, match="at most 3 images"):
+        shape_inputs(*ims, ims[0])
+    with pytest.raises(ConfigError, match="in_channels"):
+        ShapeNet(ae.encoder, width=1, n_scalar=2, n_spin2=2, hidden=8, in_channels=4)
 
 
 def test_ensemble_is_the_mean_of_its_members(tiny_model, tiny_set, tmp_path):

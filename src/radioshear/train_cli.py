@@ -63,10 +63,11 @@ def add_parser(subparsers):
                    choices=("shape-net-noiseless", "shape-net"),
                    help="shape-net finetune: start from the noiseless stage (default) or "
                         "continue from the current shape-net.pt")
-    t.add_argument("--in-channels", type=int, choices=(1, 2),
+    t.add_argument("--in-channels", type=int, choices=(1, 2, 3),
                    help="shape-net: images the galaxy branch reads: 1, the reconstruction; "
-                        "2, also HQS's last data-consistent image (a finetune from a "
-                        "one-channel network starts from it exactly)")
+                        "2, also HQS's last data-consistent image; 3, also the dirty image "
+                        "(a finetune from a network with fewer channels starts from it "
+                        "exactly)")
     t.add_argument("--members", help="ensemble: comma-separated model directories that share "
                    "the denoiser, PSF encoder and schedule; their shape networks are "
                    "averaged")

@@ -45,7 +45,7 @@ nn = torch.nn
 
 __all__ = ["EquivariantEncoder", "Denoiser", "PSFAutoencoder", "ShapeNet", "ShapeNetEnsemble",
            "build", "load_weights", "stored_key", "DERIVED_STATE",
-           "shape_inputs", "E2CNN_HANDEDNESS", "GROUP_ORDER"]
+           "shape_inputs", "INPUT_CHANNELS", "E2CNN_HANDEDNESS", "GROUP_ORDER"]
 
 #: Rotations of the steerable CNNs: C8 (multiples of 45°); 90° multiples are exact on
 #: the pixel grid.
@@ -122,7 +122,7 @@ class EquivariantEncoder(nn.Module):
         convolution of channel 0 (``body[0]``) plus one per further channel
         (``extra_in``, no bias), summed: the same function as one convolution of the
         stacked fields, kept apart so that a trained one-channel encoder extends to more
-        channels by adding zero-initialised branches (:meth:`ShapeNet.load_one_channel`).
+        channels by adding zero-initialised branches (:meth:`ShapeNet.load_fewer_channels`).
     """
 
     def __init__(self, width: int = 4, n_scalar: int = 16, n_spin2: int = 8,
@@ -244,15 +244,19 @@ class ShapeNet(nn.Module):
     n_extra : int
         Extra invariants (the reconstruction's log peak and asinh flux, σ units).
     in_channels : int
-        Images the galaxy branch reads (:func:`shape_inputs`): 1, the reconstruction; 2,
-        the reconstruction and HQS's last data-consistent image, which keeps the
-        information of the data that the denoiser's prior overrides at low SNR.
+        Images the galaxy branch reads, the first ``in_channels`` of
+        :data:`INPUT_CHANNELS` (:func:`shape_inputs`): 1, the reconstruction; 2, also
+        HQS's last data-consistent image, which keeps the information of the data that
+        the denoiser's prior overrides at low SNR; 3, also the dirty image itself.
     """
 
     def __init__(self, psf_encoder: EquivariantEncoder, width: int = 4, n_scalar: int = 16,
                  n_spin2: int = 8, hidden: int = 128, n_extra: int = 2,
                  in_channels: int = 1):
         super().__init__()
+        if int(in_channels) not in range(1, len(INPUT_CHANNELS) + 1):
+            raise ConfigError("shape-net in_channels", in_channels,
+                              f"1 to {len(INPUT_CHANNELS)} ({', '.join(INPUT_CHANNELS)})")
         self.in_channels = int(in_channels)
         self.galaxy = EquivariantEncoder(width, n_scalar, n_spin2, n_in=self.in_channels)
         self.psf = psf_encoder
@@ -270,12 +274,12 @@ class ShapeNet(nn.Module):
         self.psf.eval()  # frozen statistics as well as weights
         return self
 
-    def load_one_channel(self, state_dict) -> None:
-        """Load a trained one-channel network's weights into this network, with the
-        branches of the further channels set to zero: the result computes exactly what
-        the one-channel network did, and a finetune teaches it to use the new channels.
-        The PSF encoder is not taken from ``state_dict`` (this network's own, frozen, is
-        kept).  Leaves the network in eval mode."""
+    def load_fewer_channels(self, state_dict) -> None:
+        """Load a trained network's weights that read fewer input channels into this
+        network, with the branches of the further channels set to zero: the result
+        computes exactly what the narrower network did, and a finetune teaches it to use
+        the new channels.  The PSF encoder is not taken from ``state_dict`` (this
+        network's own, frozen, is kept).  Leaves the network in eval mode."""
         with torch.no_grad():
             for conv in self.galaxy.extra_in:
                 conv.weights.zero_()
@@ -339,20 +343,32 @@ def build(kind: str, arch: dict, psf_encoder=None):
     raise ConfigError("kind", kind, "denoiser, psf-encoder or shape-net")
 
 
-def shape_inputs(image, data_step=None):
+#: What the shape network's input channels are, in order (a network with
+#: ``in_channels = c`` reads the first ``c``; all are 65×65 crops in σ units, then divided
+#: by the reconstruction's peak, :func:`shape_inputs`).
+INPUT_CHANNELS = ("reconstruction z_K (HQS output)",
+                  "data-consistent image i_K (input of HQS's last denoising)",
+                  "dirty image i_D")
+
+
+def shape_inputs(image, *more):
     """Shape-network inputs from reconstructions ``image`` (B, 65, 65), σ units.
 
-    Returns the image divided by its peak, (B, 1, 65, 65) -- or, with ``data_step``
-    (B, 65, 65: HQS's last data-consistent image, σ units), both divided by the
-    reconstruction's peak, (B, 2, 65, 65) -- and the extra invariants
-    ``(log peak, asinh(flux / 10))`` of the reconstruction, (B, 2).  A non-positive peak
-    is clipped to 1e-6 (the caller flags such sources).  The data step shares the
-    reconstruction's scale, so a faint reconstruction makes its noise large: the first
-    layer's batch normalisation absorbs the scale, and sources below the detection
-    threshold (5σ dirty peak, where this would matter) are flagged, not measured.
+    Returns the image divided by its peak, (B, 1, 65, 65) -- or, with further images
+    ``more`` (each (B, 65, 65), σ units: the next channels of :data:`INPUT_CHANNELS`),
+    all divided by the reconstruction's peak, (B, 1 + len(more), 65, 65) -- and the
+    extra invariants ``(log peak, asinh(flux / 10))`` of the reconstruction, (B, 2).  A
+    non-positive peak is clipped to 1e-6 (the caller flags such sources).  The further
+    images share the reconstruction's scale, so a faint reconstruction makes their noise
+    large: the first layer's batch normalisation absorbs the scale, and sources below
+    the detection threshold (5σ dirty peak, where this would matter) are flagged, not
+    measured.
     """
+    if len(more) > len(INPUT_CHANNELS) - 1:
+        raise ConfigError("shape-net inputs", 1 + len(more),
+                          f"at most {len(INPUT_CHANNELS)} images ({', '.join(INPUT_CHANNELS)})")
     peak = image.amax(dim=(-2, -1)).clamp_min(1e-6)
     flux = image.sum(dim=(-2, -1))
-    x = image[:, None] if data_step is None else torch.stack((image, data_step), dim=1)
+    x = torch.stack((image, *more), dim=1)
     x = x / peak[:, None, None, None]
     return x, torch.stack((torch.log(peak), torch.asinh(flux / 10.0)), dim=1)

@@ -88,14 +88,18 @@ class _Loop:
                 self.opt.load_state_dict(rec["opt"])
                 self.start, self.history = rec["step"], rec["history"]
                 self.seconds = rec.get("seconds", 0.0)
+            elif rec.get("step", -1) >= json.loads(rec.get("identity", "{}")).get("steps", -2):
+                # another training that ran to its end: its results are saved beside the
+                # checkpoint (``finish``), so a new training may start afresh over it
+                pass
             else:
                 old, new = json.loads(rec.get("identity", "{}")), json.loads(identity)
                 diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
                 raise ConfigError(
                     str(self.ckpt), f"a checkpoint of another training (differs in "
                     f"{', '.join(diff)})", "the same training set, seed, steps, batch, "
-                    "learning rate and architecture to resume; delete the checkpoint to "
-                    "start afresh")
+                    "learning rate and architecture to resume an unfinished training; "
+                    "delete the checkpoint to start afresh")
 
     def _save(self, step):
         self.ckpt.parent.mkdir(parents=True, exist_ok=True)
@@ -420,12 +424,14 @@ def train_shape_net(data, out, *, stage="noiseless", steps=2000, batch=64, lr=1e
     ``init`` names the weights a finetune starts from: ``shape-net-noiseless`` (default)
     or ``shape-net`` (another cosine cycle on the current network).  ``in_channels``
     (``arch["in_channels"]`` in the noiseless stage) 2 gives the network HQS's last
-    data-consistent image beside the reconstruction (the noiseless stage shows it the
-    sky image twice); a finetune with ``in_channels=2`` from a one-channel network
-    starts from it exactly (:meth:`~radioshear.learn.networks.ShapeNet.load_one_channel`).
+    data-consistent image beside the reconstruction, 3 also the dirty image
+    (:data:`~radioshear.learn.networks.INPUT_CHANNELS`; the noiseless stage shows it the
+    sky image in every channel); a finetune with more channels than the network it
+    starts from starts from it exactly
+    (:meth:`~radioshear.learn.networks.ShapeNet.load_fewer_channels`).
     """
     from .modeldir import load_component
-    from .networks import build, shape_inputs
+    from .networks import INPUT_CHANNELS, build, shape_inputs
 
     if stage not in ("noiseless", "finetune"):
         raise ConfigError("--stage", stage, "noiseless or finetune")
@@ -437,18 +443,20 @@ def train_shape_net(data, out, *, stage="noiseless", steps=2000, batch=64, lr=1e
     extra = {"stage": stage, "psf_encoder_seconds": ae_info.get("seconds"),
              # inference never extrapolates beyond the brightest training source
              "max_peak_snr": float(np.max(peaks))}
-    if in_channels is not None and int(in_channels) not in (1, 2):
-        raise ConfigError("--in-channels", in_channels, "1 or 2")
+    chans = range(1, len(INPUT_CHANNELS) + 1)
+    if in_channels is not None and int(in_channels) not in chans:
+        raise ConfigError("--in-channels", in_channels, f"1 to {len(INPUT_CHANNELS)}")
     if stage == "noiseless":
         arch = dict(arch or DEFAULT_ARCH["shape-net"])
         if in_channels is not None:
             arch["in_channels"] = int(in_channels)
-        if arch.get("in_channels", 1) not in (1, 2):
-            raise ConfigError("--arch in_channels", arch["in_channels"], "1 or 2")
+        if arch.get("in_channels", 1) not in chans:
+            raise ConfigError("--arch in_channels", arch["in_channels"],
+                              f"1 to {len(INPUT_CHANNELS)}")
         net = build("shape-net", arch, psf_encoder=ae.encoder).to(dev)
         images = data.true_sigma_units(np.arange(len(data)))
-        if arch.get("in_channels", 1) == 2:
-            images = np.stack((images, images), axis=1)
+        if arch.get("in_channels", 1) > 1:
+            images = np.stack([images] * arch["in_channels"], axis=1)
     else:
         if init not in ("shape-net-noiseless", "shape-net"):
             raise ConfigError("--init", init, "shape-net-noiseless or shape-net")
@@ -458,18 +466,23 @@ def train_shape_net(data, out, *, stage="noiseless", steps=2000, batch=64, lr=1e
             raise ConfigError("--init", init, f"a single shape network ({out}/{init}.pt is "
                               "an ensemble: fine-tune its members, then `train ensemble`)")
         if in_channels is not None and int(in_channels) != arch.get("in_channels", 1):
-            if arch.get("in_channels", 1) != 1:
+            if int(in_channels) < arch.get("in_channels", 1):
                 raise ConfigError("--in-channels", in_channels,
-                                  f"{arch['in_channels']}, the channels of {init}.pt")
+                                  f"at least {arch['in_channels']}, the channels of "
+                                  f"{init}.pt")
             arch = {**arch, "in_channels": int(in_channels)}
             wider = build("shape-net", arch, psf_encoder=ae.encoder)
-            wider.load_one_channel(net.state_dict())
+            wider.load_fewer_channels(net.state_dict())
             net = wider.to(dev)
         extra["previous_stage"] = prev
         extra["init"] = {"file": f"{init}.pt", "sha256": file_sha(Path(out) / f"{init}.pt")}
         images, sched = cached_reconstructions(data, out, batch=recon_batch, device=dev,
                                                progress=progress,
-                                               data_step=arch.get("in_channels", 1) == 2)
+                                               data_step=arch.get("in_channels", 1) >= 2)
+        if arch.get("in_channels", 1) == 3:  # the dirty image: a crop, nothing to cache
+            images = np.concatenate(
+                (images, crop_center(data.dirty_sigma_units(np.arange(len(data))),
+                                     SHAPE_CROP)[:, None]), axis=1)
         extra["schedule"] = sched.to_dict()
         extra["denoiser_sha256"] = file_sha(Path(out) / "denoiser.pt")
     # the shape network's file does not hold the frozen PSF encoder: record which one
@@ -485,7 +498,7 @@ def train_shape_net(data, out, *, stage="noiseless", steps=2000, batch=64, lr=1e
         psf, _ = _mirror_y(psfs[pt[idx]], g[idx], flip)
         t = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(dev)  # noqa: E731
         x, ex = shape_inputs(t(img)) if img.ndim == 3 else \
-            shape_inputs(t(img[:, 0]), t(img[:, 1]))
+            shape_inputs(*(t(img[:, c]) for c in range(img.shape[1])))
         return x, t(psf[:, None]), ex, t(e)
 
     vi = data.val

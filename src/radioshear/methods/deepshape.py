@@ -5,8 +5,10 @@ Section 3.1.3 of the reference.  For each source:
 1. the dirty image and the PSF (cut to N×N) are put in units of the source's noise RMS σ;
 2. HQS with the trained DRUNet denoiser reconstructs the sky
    (:func:`radioshear.learn.hqs.reconstruct`, schedule from the model's ``hqs.json``);
-3. the 65×65 crops of the reconstruction (and, for a two-channel network, of HQS's last
-   data-consistent image) and of the PSF go through the shape network
+3. the 65×65 crops of the reconstruction (and, for a network with more input channels,
+   of HQS's last data-consistent image and of the dirty image:
+   :data:`radioshear.learn.networks.INPUT_CHANNELS`) and of the PSF go through the shape
+   network
    (:class:`radioshear.learn.networks.ShapeNet`, or the mean of an ensemble of them,
    :class:`~radioshear.learn.networks.ShapeNetEnsemble`), which returns ``(e1, e2)`` --
    a reduced shear in radioshear's convention, trained with an MSE loss (so, like any
@@ -210,10 +212,11 @@ class DeepShape(ShapeMethod):
 
             d = torch.cat([act(d, k, f) for k, f in group])
             p = torch.cat([crop_center(act(p2, k, f), n) for k, f in group])
-            if m.shape_net.in_channels == 2:
+            if m.shape_net.in_channels >= 2:
                 z, xk = (crop_center(t, SHAPE_CROP) for t in
                          reconstruct(d, p, m.denoiser, m.schedule, return_data_step=True))
-                x, extra = shape_inputs(z, xk)
+                more = (xk, crop_center(d, SHAPE_CROP))[:m.shape_net.in_channels - 1]
+                x, extra = shape_inputs(z, *more)
             else:
                 z = crop_center(reconstruct(d, p, m.denoiser, m.schedule), SHAPE_CROP)
                 x, extra = shape_inputs(z)
