@@ -34,7 +34,7 @@ def main() -> None:
                  f"of {sys.argv[1]})")
     vi = data.val
     rec = np.asarray(cache[vi])
-    dirty = crop_center(data.dirty_sigma_units(vi), SHAPE_CROP)
+    dirty = data.dirty_sigma_units(vi, crop=SHAPE_CROP)
     psf = crop_center(data.data["psf"], SHAPE_CROP).astype(np.float32)[data.data["pointing"][vi]]
     g = torch.from_numpy(data.data["g"][vi].astype(np.float32))
     images = [torch.from_numpy(rec[:, 0]), torch.from_numpy(rec[:, 1]), torch.from_numpy(dirty)]

@@ -42,13 +42,19 @@ def _rot90(img):
     return img[(c - (xx - c)) % n, (c + (yy - c)) % n]
 
 
-@pytest.fixture(scope="module")
-def psf2():
-    cfg = SimulationConfig(telescope=TelescopeConfig(duration_h=1.0, integration_s=600.0,
-                                                     hour_angle_start_h=-0.5))
+def _track_psf(duration_h, integration_s):
+    """The 2N PSF of a track of ``duration_h`` centred on transit, at dec −30°."""
+    cfg = SimulationConfig(telescope=TelescopeConfig(duration_h=duration_h,
+                                                     integration_s=integration_s,
+                                                     hour_angle_start_h=-duration_h / 2))
     obs, _ = observe(np.zeros((128, 128)), dec_rad=np.deg2rad(-30.0), tel=cfg.telescope,
                      img=cfg.imaging, noise_rng=np.random.default_rng(0))
     return obs.psf
+
+
+@pytest.fixture(scope="module")
+def psf2():
+    return _track_psf(1.0, 600.0)
 
 
 def _galaxy(g, flux=1e-4, hlr=0.6):
@@ -127,11 +133,7 @@ TRAINED_ON_SURVEY_PSF = {"deepshape"}
 
 @pytest.fixture(scope="module")
 def survey_psf2():
-    cfg = SimulationConfig(telescope=TelescopeConfig(duration_h=8.0, integration_s=300.0,
-                                                     hour_angle_start_h=-4.0))
-    obs, _ = observe(np.zeros((128, 128)), dec_rad=np.deg2rad(-30.0), tel=cfg.telescope,
-                     img=cfg.imaging, noise_rng=np.random.default_rng(0))
-    return obs.psf
+    return _track_psf(8.0, 300.0)
 
 
 @pytest.mark.parametrize("name", METHODS)

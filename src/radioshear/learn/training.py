@@ -81,6 +81,7 @@ class _Loop:
         self.seconds = 0.0
         if self.ckpt.is_file():
             rec = torch.load(self.ckpt, map_location="cpu", weights_only=False)
+            old = json.loads(rec.get("identity", "{}"))
             if rec.get("identity") == identity:
                 from .networks import load_weights
 
@@ -88,12 +89,12 @@ class _Loop:
                 self.opt.load_state_dict(rec["opt"])
                 self.start, self.history = rec["step"], rec["history"]
                 self.seconds = rec.get("seconds", 0.0)
-            elif rec.get("step", -1) >= json.loads(rec.get("identity", "{}")).get("steps", -2):
+            elif rec.get("step", -1) >= old.get("steps", -2):
                 # another training that ran to its end: its results are saved beside the
                 # checkpoint (``finish``), so a new training may start afresh over it
                 pass
             else:
-                old, new = json.loads(rec.get("identity", "{}")), json.loads(identity)
+                new = json.loads(identity)
                 diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
                 raise ConfigError(
                     str(self.ckpt), f"a checkpoint of another training (differs in "
@@ -481,8 +482,8 @@ def train_shape_net(data, out, *, stage="noiseless", steps=2000, batch=64, lr=1e
                                                data_step=arch.get("in_channels", 1) >= 2)
         if arch.get("in_channels", 1) == 3:  # the dirty image: a crop, nothing to cache
             images = np.concatenate(
-                (images, crop_center(data.dirty_sigma_units(np.arange(len(data))),
-                                     SHAPE_CROP)[:, None]), axis=1)
+                (images, data.dirty_sigma_units(np.arange(len(data)), crop=SHAPE_CROP)[:, None]),
+                axis=1)
         extra["schedule"] = sched.to_dict()
         extra["denoiser_sha256"] = file_sha(Path(out) / "denoiser.pt")
     # the shape network's file does not hold the frozen PSF encoder: record which one

@@ -206,8 +206,12 @@ class TrainSet:
         """Noiseless sky of ``idx`` in σ units, (len(idx), 65, 65) float32."""
         return (self.data["true"][idx] / self.sigma(idx)[:, None, None]).astype(np.float32)
 
-    def dirty_sigma_units(self, idx) -> np.ndarray:
-        return (self.data["dirty"][idx] / self.sigma(idx)[:, None, None]).astype(np.float32)
+    def dirty_sigma_units(self, idx, crop: int | None = None) -> np.ndarray:
+        """Dirty images of ``idx`` in σ units, (len(idx), N, N) float32, or their central
+        ``crop``×``crop`` (:func:`crop_center`; cut before the copy, so the full images are
+        never copied)."""
+        d = self.data["dirty"] if crop is None else crop_center(self.data["dirty"], crop)
+        return (d[idx] / self.sigma(idx)[:, None, None]).astype(np.float32)
 
     def psf_of(self, idx) -> np.ndarray:
         return self.data["psf"][self.data["pointing"][idx]]
