@@ -3,6 +3,21 @@
 Every error radioshear raises on bad input derives from :class:`RadioshearError` *and* the
 matching builtin, so ``except ValueError`` keeps working (the GalSim pattern).  The CLI
 prints their message, one line, without a traceback.
+
+Policy
+------
+* The library names **its own parameters**: ``ConfigError("per_field", 3, ...)`` for a
+  keyword argument, ``ConfigError("population.flux_min_ujy", ...)`` for a configuration
+  field.  It never names a command-line flag; the CLI maps parameter names to its flags
+  (``radioshear.cli``), so a Python caller reads ``per_field`` and a shell user
+  ``--per-field``.
+* Every error a user can cause is a :class:`RadioshearError` subclass; a bare
+  ``ValueError``/``KeyError``/``OSError`` reaching the CLI is a bug.
+  ``ConfigError`` -- a parameter or configuration value; ``DataError`` -- input arrays or
+  tables of the wrong shape, kind or content; ``DatasetError`` / ``MeasurementSetError``
+  -- a directory on disk; ``OutputError`` -- an output that cannot be written (it exists,
+  the disk is full, permission denied); ``LayoutError`` -- an array-layout file.
+* A failed *measurement* is not an error: it is a result with a :class:`Flag`.
 """
 
 from __future__ import annotations
@@ -42,6 +57,14 @@ class DatasetError(RadioshearError, OSError):
 
 class MeasurementSetError(RadioshearError, OSError):
     """A Measurement Set is missing, unreadable or lacks what radioshear needs."""
+
+
+class DataError(RadioshearError, ValueError):
+    """Input data (arrays, tables, records) have the wrong shape, kind or content."""
+
+
+class OutputError(RadioshearError, OSError):
+    """An output cannot be written: it exists, or the disk is full, read-only or denied."""
 
 
 class Flag(enum.IntFlag):
