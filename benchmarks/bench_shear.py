@@ -39,8 +39,8 @@ from pathlib import Path
 for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
+from radioshear.constants import REQUIREMENT_C, REQUIREMENT_M  # noqa: E402
 from radioshear.pipeline.shear import run_shear  # noqa: E402
-from radioshear.shear.plots import REQUIREMENT_C, REQUIREMENT_M  # noqa: E402
 
 
 def _machine() -> str:

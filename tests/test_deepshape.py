@@ -523,7 +523,8 @@ def test_shipped_model_measures_simulated_sources(tiny_set):
 
 def test_shipped_model_direction_on_rendered_galaxies():
     """(e1, e2) in radioshear's convention: a galaxy stretched along x gives e1 > 0, along
-    the diagonal x = y e2 > 0 (checks E2CNN_HANDEDNESS and the trained head)."""
+    the diagonal x = y e2 > 0 (checks the e2cnn frame's mirror, conventions.mirror_g, and
+    the trained head)."""
     from radioshear.config import SimulationConfig
     from radioshear.population import render_galaxy
     from radioshear.population.catalogue import Galaxy

@@ -30,27 +30,84 @@ of the major axis measured from +x (West) towards +y (North).  In the sky's usua
 angle (east of North) ``PA = θ - 90°``, so ``g = -|g| exp(2 i PA)``.  ``g1 > 0``: elongated
 East-West; ``g2 > 0``: elongated along North-West/South-East.
 
-* **ε** of the reference chapter (Table 1, RadioLensfit's matrix, DeepShape's output) *is*
-  ``g``: RadioLensfit's ``Ã = [[1-ε1, -ε2], [-ε2, 1+ε1]]`` is the inverse shear matrix with
-  ``g = ε`` up to a scalar factor.  Everywhere in radioshear "e", "ε" and "g" mean this.
+* **ε** of the reference chapter (Table 1, DeepShape's output) *is* ``g``, in radioshear's
+  (x = West, y = North) frame.  Everywhere in radioshear "e", "ε" and "g" mean this
+  quantity (see *Names* for which name is used where).
+* **RadioLensfit2's e is not g.**  RadioLensfit2 measures angles from ``l`` (East) towards
+  ``m`` (North); radioshear from +x (West) towards +y (North).  A direction at angle θ from
+  West towards North has ``(x, y) = (cos θ, sin θ)``, so ``(l, m) = (-cos θ, sin θ)``: its
+  angle from East towards North is ``θ' = π − θ``, and ``e = |g| exp(2iθ') = |g| exp(−2iθ)
+  = conj(g)``.  Hence ``g = (e1, −e2)`` (:func:`g_from_radiolensfit`,
+  :func:`g_to_radiolensfit`).  Its matrix ``Ã = [[1−e1, −e2], [−e2, 1+e1]]`` acts on
+  ``(l, m)``; it is ``sqrt(1 − |g|²) S⁻¹`` of radioshear's shear matrix (:func:`shear_matrix`,
+  acting on (x, y)), not normalised to determinant 1, so RadioLensfit2's scale length is
+  ``α_RLF = sqrt(1 − |e|²) α``: radioshear's α is ``α_RLF / sqrt(1 − |e|²)``
+  (:func:`scale_from_radiolensfit`).
 * **χ**, the distortion ``(a² - b²)/(a² + b²) exp(2 i θ)``, is what unweighted/adaptive
   second moments give (GalSim HSM's ``corrected_e1/e2`` for REGAUSS):
   ``χ = 2 g / (1 + |g|²)``, ``g = χ / (1 + sqrt(1 - |χ|²))``.
 * Shear composition is the exact reduced-shear addition of GalSim (``Shear.__add__``).
-* A rotation of the galaxy by angle φ rotates ``g`` by ``2 φ``: 90° flips its sign.
+* The shear matrix ``S(g)`` maps an image to its sheared version, ``I'(x) = I(S⁻¹ x)``
+  (:func:`shear_matrix`).
+* A rotation of the galaxy by angle φ rotates ``g`` by ``2 φ``: 90° flips its sign
+  (:func:`rotate_g`, exactly for multiples of 90°: :func:`rotate90_g`).  A mirror
+  (``y → −y`` or ``x → −x``) conjugates it, ``(g1, g2) → (g1, −g2)`` (:func:`mirror_g`);
+  the eight symmetries of the square pixel grid act by the signs of :func:`d4_g_signs`.
+
+Names
+-----
+One name per quantity at each level.  The rule: ``g`` names a *true* ellipticity (a
+reduced shear; ``_int`` where a lensing shear is also in play), ``e`` a *measured* estimate
+ê of ``g``, ``gamma`` (γ) a shear applied to a field, ``chi`` (χ) a distortion.  All are
+dimensionless, components ``1, 2`` in the convention above; arrays of pairs have shape
+``(n, 2)``.  Fluxes are ``flux_jy`` (Jy), sizes ``hlr_arcsec`` (half-light radius,
+arcsec) or ``scale_arcsec`` (exponential scale length α, arcsec), ``sersic_n``.
+
+=====================================  ==================  =============  ===============
+level (where)                          true / intrinsic g  applied shear  measured ê
+=====================================  ==================  =============  ===============
+population record ``Galaxy``           ``g1, g2``          --             --
+dataset catalogue / ``obs.catalogue``  ``g1, g2``          --             --
+shape method ``ShapeResult``           --                  --             ``e1, e2``
+metrics (``radioshear.metrics``)       ``g_true``          --             ``e_est``
+bench table (``bench`` results)        ``e1_true, e2_true``  --           ``e1, e2``
+simulation rows (shear shards)         ``g1_int, g2_int``  ``gamma1, 2``  ``e1, e2``
+shear estimators ``UnitTable``         ``g_int_mod``       ``gamma``      ``e``, ``ghat``
+training set (``trainset.h5``)         ``g``               --             --
+=====================================  ==================  =============  ===============
+
+* Shear rows: ``g1_int, g2_int`` is the intrinsic g of that ring member (after its
+  rotation), before lensing; the image is lensed by ``sign × gamma``; ``UnitTable.ghat``
+  is the estimated per-field shear.  SuperCALS' extra columns ``e1_est`` / ``e1_src`` are
+  its measured shape before and after the source-level calibration.
+* Two on-disk names break the rule and are kept so that existing datasets and result files
+  stay readable: the bench table's ``e1_true, e2_true`` (a true g, named ``e``) and the
+  shear rows' ``e_int`` (the modulus ``|g_int|``; in memory ``UnitTable.g_int_mod``).
 
 Every conversion goes through the functions below; nothing else in radioshear converts.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from .errors import DataError
 
 __all__ = [
     "chi_to_g",
     "g_to_chi",
     "g_from_modulus_angle",
     "rotate_g",
+    "rotate90_g",
+    "mirror_g",
+    "d4_g_signs",
+    "shear_matrix",
+    "g_from_radiolensfit",
+    "g_to_radiolensfit",
+    "scale_from_radiolensfit",
+    "scale_to_radiolensfit",
     "to_ducc",
     "from_ducc",
 ]
@@ -96,6 +153,151 @@ def rotate_g(g1, g2, phi_rad):
     g1 = np.asarray(g1, dtype=float)
     g2 = np.asarray(g2, dtype=float)
     return c * g1 - s * g2, s * g1 + c * g2
+
+
+def rotate90_g(g1, g2, k: int):
+    r"""Ellipticity of a galaxy rotated by ``k`` × 90°, exactly: ``g → (−1)^k g``.
+
+    :func:`rotate_g` with ``φ = k π/2`` gives ``g e^{i k π}``; in floating point
+    ``sin(k π)`` is not 0, so the exact rule is written here.  The sense of the rotation
+    does not matter (``(−1)^k = (−1)^{−k}``).
+
+    Parameters
+    ----------
+    g1, g2 : float or ndarray (numpy or torch)
+        Ellipticity components; the dtype is kept.
+    k : int
+        Number of quarter turns.
+
+    Returns
+    -------
+    g1, g2 : same type as the input
+    """
+    if int(k) % 2:
+        return -g1, -g2
+    return g1, g2
+
+
+def mirror_g(g1, g2):
+    r"""Ellipticity of the mirror image (``y → −y``, array axis −2; or ``x → −x``).
+
+    A mirror in ``y`` maps the position angle θ (from +x towards +y) to −θ, one in ``x``
+    maps it to π − θ; either way ``exp(2iθ) → exp(−2iθ)``: ``g → conj(g) = (g1, −g2)``.
+    Exact (a negation) and its own inverse.  It also converts a spin-2 vector expressed
+    in a frame whose y axis points the other way (e2cnn's image frame, y down) to
+    radioshear's.
+
+    Parameters
+    ----------
+    g1, g2 : float or ndarray (numpy or torch)
+        Ellipticity components; the dtype is kept.
+
+    Returns
+    -------
+    g1, g2 : same type as the input
+        ``(g1, −g2)``.
+    """
+    return g1, -g2
+
+
+def d4_g_signs(k: int, mirror: bool) -> tuple[float, float]:
+    r"""Signs ``(s1, s2)`` by which the eight grid symmetries act on ``g``, exactly.
+
+    The image transform is: mirror ``y → −y`` if ``mirror`` (:func:`mirror_g`), then rotate
+    by ``k`` × 90° (:func:`rotate90_g`).  The ellipticity of the transformed image is
+    ``(s1 g1, s2 g2)`` with ``s1 = (−1)^k``, ``s2 = (−1)^(k + mirror)``.  The signs are
+    ±1, so the same multiplication maps an estimate made on the transformed image back
+    (group averaging: ``ĝ = ⅛ Σ s ⊙ ĝ(T x)``).
+
+    Returns
+    -------
+    s1, s2 : float
+        Each exactly ``1.0`` or ``-1.0``.
+    """
+    k = int(k)
+    return (-1.0) ** k, (-1.0) ** (k + bool(mirror))
+
+
+def shear_matrix(g1: float, g2: float) -> np.ndarray:
+    r"""GalSim's shear matrix S of the reduced shear g, in (x = West, y = North).
+
+    .. math::  S = \frac{1}{\sqrt{1 - |g|^2}} \begin{pmatrix} 1 + g_1 & g_2 \\
+               g_2 & 1 - g_1 \end{pmatrix},
+
+    symmetric with determinant 1, so shearing preserves flux and area.  A sheared image is
+    ``I'(x) = I(S⁻¹ x)``: a circle of radius r becomes the ellipse with semi-axes
+    ``r (1 ± |g|)/sqrt(1 − |g|²)`` along θ (axis ratio ``(1 − |g|)/(1 + |g|)``, the
+    definition of g); its Fourier transform is ``F(Sᵀ k) = F(S k)``.  A covariance
+    ``C`` becomes ``S C Sᵀ``.  Equals ``galsim.Shear(g1=, g2=).getMatrix()`` (to
+    rounding: GalSim computes ``1 − |g|²`` from ``abs(g)``).
+
+    Parameters
+    ----------
+    g1, g2 : float
+        Reduced shear, ``|g| < 1``.
+
+    Returns
+    -------
+    ndarray, shape (2, 2), float64
+
+    Raises
+    ------
+    DataError
+        ``|g| >= 1`` (or not finite): no such shear.
+    """
+    det = 1 - g1 * g1 - g2 * g2
+    if not det > 0:
+        raise DataError(f"shear_matrix: |g| = {math.hypot(g1, g2)} is not below 1")
+    return np.array([[1 + g1, g2], [g2, 1 - g1]]) / math.sqrt(det)
+
+
+def g_from_radiolensfit(e1, e2):
+    r"""radioshear's g of RadioLensfit2's ellipticity ``e``: ``g = (e1, −e2)``.
+
+    RadioLensfit2 measures angles from ``l`` (East) towards ``m`` (North), radioshear from
+    +x (West) towards +y (North); the angle θ' of the one is π − θ of the other, so
+    ``e = |g| e^{2iθ'} = conj(g)`` (module docstring).  Its own inverse.
+
+    Parameters
+    ----------
+    e1, e2 : float or ndarray
+        RadioLensfit2's ellipticity components (a reduced shear in its frame).
+
+    Returns
+    -------
+    g1, g2 : float or ndarray, float64
+    """
+    return np.asarray(e1, dtype=float), -np.asarray(e2, dtype=float)
+
+
+def g_to_radiolensfit(g1, g2):
+    """RadioLensfit2's ``e`` of radioshear's g: ``e = (g1, −g2)`` (:func:`g_from_radiolensfit`)."""
+    return np.asarray(g1, dtype=float), -np.asarray(g2, dtype=float)
+
+
+def scale_from_radiolensfit(alpha, e1, e2):
+    r"""radioshear's exponential scale length of RadioLensfit2's ``α``: ``α / sqrt(1 − |e|²)``.
+
+    RadioLensfit2's model is ``I(|Ã x| / α)`` with ``Ã`` not normalised to determinant 1;
+    ``Ã = sqrt(1 − |g|²) S⁻¹`` (module docstring), so the same profile is
+    ``I(|S⁻¹ x| / (α / sqrt(1 − |e|²)))`` in radioshear's (GalSim's) form.
+
+    Parameters
+    ----------
+    alpha : float or ndarray
+        RadioLensfit2's scale length (any angular unit; the result has the same).
+    e1, e2 : float or ndarray
+        RadioLensfit2's ellipticity, ``|e| < 1``.
+    """
+    e1, e2 = np.asarray(e1, dtype=float), np.asarray(e2, dtype=float)
+    return np.asarray(alpha, dtype=float) / np.sqrt(1.0 - (e1 * e1 + e2 * e2))
+
+
+def scale_to_radiolensfit(scale, g1, g2):
+    """RadioLensfit2's ``α`` of radioshear's scale length: ``α sqrt(1 − |g|²)``
+    (:func:`scale_from_radiolensfit`)."""
+    g1, g2 = np.asarray(g1, dtype=float), np.asarray(g2, dtype=float)
+    return np.asarray(scale, dtype=float) * np.sqrt(1.0 - (g1 * g1 + g2 * g2))
 
 
 def to_ducc(image):

@@ -1,9 +1,9 @@
 r"""Shape-measurement metrics of Table 1 (reference section 3.2); read result tables only.
 
-Per component α: ``RMSE_α = sqrt(<(ê − e)²>)``, Pearson ρ_α, and the linear fit of the
-residual against the truth, ``ê_α − e_α = m_α e_α + c_α`` (ordinary least squares, standard
-errors from the residual scatter).  Only resolved sources (flag 0, finite) enter; the
-resolved fraction is reported beside them.
+Per component α: ``RMSE_α = sqrt(<(ê − g)²>)``, Pearson ρ_α, and the linear fit of the
+residual against the truth, ``ê_α − g_α = m_α g_α + c_α`` (ordinary least squares,
+:func:`ols`, standard errors from the residual scatter).  Only resolved sources (flag 0,
+finite) enter; the resolved fraction is reported beside them.
 """
 
 from __future__ import annotations
@@ -12,33 +12,84 @@ import math
 
 import numpy as np
 
-__all__ = ["linear_bias", "shape_metrics"]
+__all__ = ["ols", "linear_bias", "shape_metrics"]
 
 
-def linear_bias(e_true, e_est) -> dict:
-    """OLS fit of ``e_est − e_true = m e_true + c``; returns m, c and their standard errors."""
-    x = np.asarray(e_true, float)
+def ols(x, y):
+    r"""Ordinary least squares ``y = a + b x`` along the last axis (any leading shape).
+
+    The one straight-line fit of radioshear: Table 1's ``m, c`` (:func:`linear_bias`), the
+    shear bias ``M, C`` (:mod:`radioshear.shear.estimators`) and the population calibration
+    all use it.
+
+    .. math::
+        b = \frac{Σ (x - \bar x)(y - \bar y)}{Σ (x - \bar x)^2}, \quad
+        a = \bar y - b \bar x, \quad
+        s^2 = \frac{Σ (y - a - b x)^2}{n - 2},
+
+    ``σ_b = sqrt(s² / Σ(x - x̄)²)``, ``σ_a = sqrt(s² (1/n + x̄² / Σ(x - x̄)²))``.
+
+    Parameters
+    ----------
+    x, y : array_like, shape (..., n), float
+        Broadcast together; the fit runs over the last axis.
+
+    Returns
+    -------
+    slope, intercept, slope_err, intercept_err : ndarray, shape (...), float64
+        Standard errors from the residual scatter (NaN with fewer than 3 points; the slope
+        is NaN where all ``x`` are equal).
+    """
+    x = np.asarray(x, float)
+    y = np.asarray(y, float)
+    n = x.shape[-1]
+    xm = x.mean(axis=-1, keepdims=True)
+    ym = y.mean(axis=-1, keepdims=True)
+    dx = x - xm
+    sxx = np.sum(dx * dx, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        b = np.sum(dx * (y - ym), axis=-1) / sxx
+        a = ym[..., 0] - b * xm[..., 0]
+        if n >= 3:
+            res = y - a[..., None] - b[..., None] * x
+            s2 = np.sum(res * res, axis=-1) / (n - 2)
+            b_err = np.sqrt(s2 / sxx)
+            a_err = np.sqrt(s2 * (1.0 / n + xm[..., 0] ** 2 / sxx))
+        else:
+            b_err = a_err = np.full(np.shape(b), np.nan)
+    return b, a, b_err, a_err
+
+
+def linear_bias(g_true, e_est) -> dict:
+    """:func:`ols` fit of ``e_est − g_true = m g_true + c``; m, c and their standard errors.
+
+    Parameters
+    ----------
+    g_true, e_est : array_like, shape (n,), float
+        True and measured ellipticity component (:mod:`radioshear.conventions`, *Names*).
+
+    Returns
+    -------
+    dict
+        ``m, m_err, c, c_err`` (floats; all NaN with fewer than 3 points).
+    """
+    x = np.asarray(g_true, float)
     y = np.asarray(e_est, float) - x
-    n = len(x)
-    if n < 3:
+    if len(x) < 3:
         return {"m": math.nan, "m_err": math.nan, "c": math.nan, "c_err": math.nan}
-    xm = x.mean()
-    sxx = np.sum((x - xm) ** 2)
-    m = np.sum((x - xm) * (y - y.mean())) / sxx
-    c = y.mean() - m * xm
-    s2 = np.sum((y - c - m * x) ** 2) / (n - 2)
-    return {"m": float(m), "m_err": float(math.sqrt(s2 / sxx)), "c": float(c),
-            "c_err": float(math.sqrt(s2 * (1.0 / n + xm * xm / sxx)))}
+    m, c, m_err, c_err = ols(x, y)
+    return {"m": float(m), "m_err": float(m_err), "c": float(c), "c_err": float(c_err)}
 
 
-def shape_metrics(e_true, e_est, flags, seconds) -> dict:
+def shape_metrics(g_true, e_est, flags, seconds) -> dict:
     """Table 1 metrics for one method.
 
     Parameters
     ----------
-    e_true, e_est : ndarray, shape (n, 2)
+    g_true, e_est : ndarray, shape (n, 2), float
+        True and measured ellipticities (:mod:`radioshear.conventions`, *Names*).
     flags : ndarray, shape (n,), int
-    seconds : ndarray, shape (n,)
+    seconds : ndarray, shape (n,), float, s
 
     Returns
     -------
@@ -47,12 +98,12 @@ def shape_metrics(e_true, e_est, flags, seconds) -> dict:
         ``resolved_fraction``, ``time_per_source_s`` (median), ``time_mean_s``,
         ``n_resolved``.
     """
-    e_true = np.asarray(e_true, float)
+    g_true = np.asarray(g_true, float)
     e_est = np.asarray(e_est, float)
     ok = (np.asarray(flags) == 0) & np.all(np.isfinite(e_est), axis=1)
     out = {k: [] for k in ("rmse", "pearson", "m", "m_err", "c", "c_err")}
     for a in range(2):
-        t, e = e_true[ok, a], e_est[ok, a]
+        t, e = g_true[ok, a], e_est[ok, a]
         if len(t) >= 3:
             out["rmse"].append(float(np.sqrt(np.mean((e - t) ** 2))))
             out["pearson"].append(float(np.corrcoef(e, t)[0, 1]))

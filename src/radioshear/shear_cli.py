@@ -77,7 +77,7 @@ def _fmt(v, err, scale):
 
 def summary_lines(doc: dict) -> list[str]:
     """Human-readable summary of a ``shear.json`` document."""
-    from .shear.plots import REQUIREMENT_C, REQUIREMENT_M
+    from .constants import REQUIREMENT_C, REQUIREMENT_M
 
     lines = [f"shear: method {doc['method']}, protocol {doc['protocol']}, "
              f"{doc['n_fields']} fields x {doc['per_field']} galaxies (ring {doc['ring']}), "

@@ -29,14 +29,15 @@ the PSF's ellipticity), the invariants let it calibrate the response.
 
 Handedness: e2cnn's frequency-2 irrep turns counter-clockwise in its own frame, which
 is our ``(e1, e2)`` frame with the second component mirrored (arrays are ``[iy, ix]``
-with +y up in radioshear but down in e2cnn's image frame).  :data:`E2CNN_HANDEDNESS`
-(checked by a test on rendered galaxies) converts.
+with +y up in radioshear but down in e2cnn's image frame):
+:func:`radioshear.conventions.mirror_g` converts (checked by a test on rendered galaxies).
 """
 
 from __future__ import annotations
 
 import warnings
 
+from ..conventions import mirror_g
 from ..errors import ConfigError
 from . import require_torch
 
@@ -45,14 +46,11 @@ nn = torch.nn
 
 __all__ = ["EquivariantEncoder", "Denoiser", "PSFAutoencoder", "ShapeNet", "ShapeNetEnsemble",
            "build", "load_weights", "stored_key", "DERIVED_STATE",
-           "shape_inputs", "INPUT_CHANNELS", "E2CNN_HANDEDNESS", "GROUP_ORDER"]
+           "shape_inputs", "INPUT_CHANNELS", "GROUP_ORDER"]
 
 #: Rotations of the steerable CNNs: C8 (multiples of 45°); 90° multiples are exact on
 #: the pixel grid.
 GROUP_ORDER = 8
-#: Sign applied to the second component of e2cnn's frequency-2 vectors to express them
-#: in radioshear's ``(e1, e2)`` convention (see the module docstring).
-E2CNN_HANDEDNESS = -1.0
 
 
 #: State-dict entries that follow from the weights or from the architecture alone --
@@ -177,7 +175,7 @@ class EquivariantEncoder(nn.Module):
         y = y.tensor.mean(dim=(2, 3))
         s = y[:, :self.n_scalar]
         v = y[:, self.n_scalar:].reshape(len(y), self.n_spin2, 2)
-        v = torch.stack((v[..., 0], E2CNN_HANDEDNESS * v[..., 1]), dim=-1)
+        v = torch.stack(mirror_g(v[..., 0], v[..., 1]), dim=-1)  # e2cnn's frame: y down
         return s, v
 
 

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..conventions import mirror_g
 from ..errors import ConfigError, DatasetError
 from ..provenance import git_revision
 from . import require_torch, torch_device
@@ -56,11 +57,12 @@ def _d4(x, k: int):
 
 
 def _mirror_y(img, e, flip):
-    """Mirror y → -y where ``flip`` (bool array): images flipped on axis -2, e2 negated."""
+    """Mirror y → -y where ``flip`` (bool array): images flipped on axis -2, ``e`` by
+    :func:`radioshear.conventions.mirror_g`."""
     img = img.copy()
     img[flip] = img[flip][..., ::-1, :]
     e = e.copy()
-    e[flip, 1] *= -1
+    e[flip] = np.stack(mirror_g(e[flip, 0], e[flip, 1]), axis=-1)
     return img, e
 
 

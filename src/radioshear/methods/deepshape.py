@@ -39,6 +39,7 @@ import time
 
 import numpy as np
 
+from ..conventions import d4_g_signs
 from ..errors import ConfigError, Flag
 from .base import ShapeMethod, ShapeResult
 from .registry import register
@@ -88,7 +89,8 @@ class DeepShape(ShapeMethod):
         whole method exactly equivariant to 90° rotations and averages the denoiser's
         orientation-dependent errors, for 4× the reconstruction time.
     mirror : bool
-        Also average over the mirror images (y → −y, ``e2`` → −``e2``): the group D4 with
+        Also average over the mirror images (y → −y, ``e2`` → −``e2``,
+        :func:`radioshear.conventions.d4_g_signs`): the group D4 with
         ``rotations=4`` (exact equivariance to mirrors as well), for 2× the time.
     """
 
@@ -223,7 +225,7 @@ class DeepShape(ShapeMethod):
             pc = crop_center(p, SHAPE_CROP)[:, None]
             e_all = m.shape_net(x, pc, extra).cpu().numpy().astype(float)
             # a 90° rotation turns a spin-2 quantity by 180°, (-1)^k; a mirror negates e2
-            sign = np.repeat([[(-1.0) ** k, (-1.0) ** (k + f)] for k, f in group], nb, axis=0)
+            sign = np.repeat([d4_g_signs(k, f) for k, f in group], nb, axis=0)
             e = (sign * e_all).reshape(len(group), nb, 2).mean(axis=0)
             peak = z[:nb].amax(dim=(-2, -1)).cpu().numpy().astype(float)
             flux = z[:nb].sum(dim=(-2, -1)).cpu().numpy().astype(float)

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..conventions import shear_matrix
 from ..deconvolution import MSClean, MSCleanConfig
 from ..errors import ConfigError, Flag
 from .base import ShapeMethod, ShapeResult
@@ -55,9 +56,10 @@ def _design(e1, e2):
 
 
 def gaussian_restored(flux, cov_gal, beam, n, g1, g2):
-    """Elliptical Gaussian galaxy (flux Jy, covariance ``cov_gal`` px², then sheared by g)
-    convolved with the clean beam, in Jy/beam on an n×n stamp centred at [n//2, n//2]."""
-    s = np.array([[1 + g1, g2], [g2, 1 - g1]]) / math.sqrt(max(1 - g1 * g1 - g2 * g2, 1e-12))
+    """Elliptical Gaussian galaxy (flux Jy, covariance ``cov_gal`` px², then sheared by g:
+    ``S C Sᵀ`` with :func:`radioshear.conventions.shear_matrix`) convolved with the clean
+    beam, in Jy/beam on an n×n stamp centred at [n//2, n//2]."""
+    s = shear_matrix(g1, g2)
     cg = s @ cov_gal @ s.T
     c, sn = math.cos(beam.theta), math.sin(beam.theta)
     r = np.array([[c, -sn], [sn, c]])
@@ -123,6 +125,8 @@ class SuperCALS(ShapeMethod):
         self.calibration = load_calibration(population)
         g1, g2 = np.meshgrid(np.asarray(grid, float), np.asarray(grid, float), indexing="ij")
         self.grid = np.stack([g1.ravel(), g2.ravel()], axis=1)
+        if not np.all(np.hypot(self.grid[:, 0], self.grid[:, 1]) < 1):
+            raise ConfigError("supercals.grid", grid, "values whose pairs all have |g| < 1")
         self.options = {"estimator": estimator, "stamp": stamp,
                         "min_good_fraction": min_good_fraction, "population": population,
                         "n_injections": len(self.grid), "clean": repr(self.clean_config)}
@@ -196,21 +200,21 @@ class SuperCALS(ShapeMethod):
                            flag=int(flag), extra=extra)
 
 
-def fit_population_calibration(e_true: np.ndarray, e_src: np.ndarray) -> dict:
-    """Linear residual bias ``e_src − e_true = m e_true + c`` per component.
+def fit_population_calibration(g_true: np.ndarray, e_src: np.ndarray) -> dict:
+    """Linear residual bias ``e_src − g_true = m g_true + c`` per component.
 
     Parameters
     ----------
-    e_true, e_src : ndarray, shape (n, 2)
+    g_true, e_src : ndarray, shape (n, 2)
         True and source-calibrated ellipticities of resolved calibration sources.
     """
     from ..metrics import linear_bias
 
     m, m_err, c, c_err = [], [], [], []
     for a in range(2):
-        fit = linear_bias(e_true[:, a], e_src[:, a])
+        fit = linear_bias(g_true[:, a], e_src[:, a])
         m.append(fit["m"])
         m_err.append(fit["m_err"])
         c.append(fit["c"])
         c_err.append(fit["c_err"])
-    return {"m": m, "m_err": m_err, "c": c, "c_err": c_err, "n": int(len(e_true))}
+    return {"m": m, "m_err": m_err, "c": c, "c_err": c_err, "n": int(len(g_true))}

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..constants import ARCSEC_TO_RAD, SPEED_OF_LIGHT
-from ..conventions import to_ducc
+from ..conventions import shear_matrix, to_ducc
 
 __all__ = ["predict_image", "predict_exponential"]
 
@@ -46,12 +46,6 @@ def predict_image(image: np.ndarray, uvw_m: np.ndarray, freq_hz: np.ndarray, *,
                         divide_by_n=False, nthreads=nthreads)
 
 
-def shear_matrix(g1: float, g2: float) -> np.ndarray:
-    """GalSim's shear matrix S (det 1) in (x=West, y=North): sheared I'(x) = I(S⁻¹ x)."""
-    g2sq = g1 * g1 + g2 * g2
-    return np.array([[1 + g1, g2], [g2, 1 - g1]]) / np.sqrt(1 - g2sq)
-
-
 def predict_exponential(uvw_m: np.ndarray, freq_hz: np.ndarray, *, flux_jy: float,
                         scale_arcsec: float, g1: float = 0.0, g2: float = 0.0,
                         offset_arcsec=(0.0, 0.0)) -> np.ndarray:
@@ -61,9 +55,10 @@ def predict_exponential(uvw_m: np.ndarray, freq_hz: np.ndarray, *, flux_jy: floa
         V(\mathbf k) = I_0 \frac{e^{-2πi(u l_0 + v m_0)}}{(1 + (2π α)^2 |S \mathbf k|^2)^{3/2}}
 
     with ``k = (k_x, k_y) = (-u, v)`` in radioshear's (West, North) frame and ``S`` the
-    GalSim shear matrix of ``g`` (:func:`shear_matrix`): the Fourier transform of
-    ``I(S⁻¹ x)`` is ``F(Sᵀ k)`` and S is symmetric.  RadioLensfit writes the same with
-    ``Ã⁻ᵀ`` where ``Ã ∝ S⁻¹`` and ε = g.
+    GalSim shear matrix of ``g`` (:func:`radioshear.conventions.shear_matrix`): the
+    Fourier transform of ``I(S⁻¹ x)`` is ``F(Sᵀ k)`` and S is symmetric.  RadioLensfit2
+    writes the same with ``Ã⁻ᵀ`` in its (l, m) frame, where its ``e`` is ``(g1, −g2)``
+    and ``Ã = sqrt(1 − |g|²) S⁻¹`` (:mod:`radioshear.conventions`).
 
     Parameters
     ----------

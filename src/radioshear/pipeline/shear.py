@@ -133,7 +133,8 @@ def load_rows(out, *, with_timing: bool = False, paths=None):
 
 
 def _fields_block(t, protocol):
-    from ..shear.estimators import field_shears, ols
+    from ..metrics import ols
+    from ..shear.estimators import field_shears
 
     fields, gamma, ghat, n_units = field_shears(t, ESTIMATOR)
     if protocol == "pairs":
@@ -162,8 +163,8 @@ def summarise(rows: dict, *, method: str, method_options: dict, protocol: str, r
               per_field: int, n_fields: int, seed: int, shear_max: float, n_boot: int,
               config: dict) -> dict:
     """The ``shear.json`` document of a run's rows (module docstring)."""
+    from ..constants import REQUIREMENT_C, REQUIREMENT_M
     from ..shear.estimators import ESTIMATORS, selection_curves, shear_bias, unit_table
-    from ..shear.plots import REQUIREMENT_C, REQUIREMENT_M
 
     t = unit_table(rows, ring=ring, protocol=protocol)
     ests = {e: shear_bias(t, protocol=protocol, estimator=e, n_boot=n_boot, seed=seed)
@@ -340,7 +341,7 @@ def run_shear(*, method: str, n_fields: int, per_field: int, out, seed: int = 0,
                     seed=seed, shear_max=shear_max, n_boot=n_boot, config=cfg.to_dict())
     _write_json(root / "shear.json", doc)
     if plots:
-        from ..shear.plots import plot_field_fit, plot_selection_curves
+        from ..plotting.shear import plot_field_fit, plot_selection_curves
 
         title = f"{method}, {protocol}, {doc['n_galaxies']:,} galaxies"
         plot_selection_curves(doc["curves"], root, title=title)

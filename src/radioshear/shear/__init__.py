@@ -4,7 +4,7 @@
   galaxies, the ``pairs`` and ``paired-noise`` protocols, the fast image path per field.
 * :mod:`radioshear.shear.estimators` -- per-field (weighted) mean shears, the linear fit
   ``γ_meas = (1 + M) γ_true + C``, bootstraps over fields and over pairs, selection curves.
-* :mod:`radioshear.shear.plots` -- selection-curve and field-fit figures.
+* figures of a shear run: :mod:`radioshear.plotting.shear`.
 
 The sharded, resumable Dask driver is :func:`radioshear.pipeline.shear.run_shear`; the
 command line is ``radioshear shear`` (:mod:`radioshear.shear_cli`).

@@ -46,7 +46,8 @@ Errors
 * ``*_err_units``: standard deviation over bootstrap resamples of the units within each
   field (fields kept, units drawn with replacement per field, per-field shears and the fit
   redone) -- the "bootstrap over pairs".
-* ``*_err_ols``: the analytic OLS standard errors (from the scatter about the fit).
+* ``*_err_ols``: the analytic OLS standard errors (from the scatter about the fit,
+  :func:`radioshear.metrics.ols`, the fit used for ``M`` and ``C`` too).
 
 The field bootstrap needs a few tens of fields: with ~10 some resamples hold only a few
 distinct shears and give wild slopes (its error is then much larger than the OLS one).
@@ -72,8 +73,11 @@ import math
 
 import numpy as np
 
+from ..errors import ConfigError, DataError
+from ..metrics import ols
+
 __all__ = ["ESTIMATORS", "CUTS", "UnitTable", "unit_table", "field_shears", "fit_bias",
-           "shear_bias", "selection_curves", "ols"]
+           "shear_bias", "selection_curves"]
 
 ESTIMATORS = ("mean", "weighted")
 #: name -> (kind, label): "max" keeps values <= threshold, "min" keeps values >= it.
@@ -85,6 +89,15 @@ CUTS = {
 }
 KEEP_FRACTIONS = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3)
 _BOOT_FIELDS, _BOOT_UNITS = 1, 2
+#: The row columns a :class:`UnitTable` reads.
+_ROW_FIELDS = ("field", "unit", "member", "sign", "gamma1", "gamma2", "e1", "e2", "weight",
+               "flag", "e_int", "flux_jy", "snr")
+
+
+def _estimator_index(estimator: str) -> int:
+    if estimator not in ESTIMATORS:
+        raise ConfigError("estimator", estimator, f"one of {ESTIMATORS}")
+    return ESTIMATORS.index(estimator)
 
 
 class UnitTable:
@@ -102,25 +115,28 @@ class UnitTable:
     weight : ndarray, shape (U, K, S)
     ok : ndarray, shape (U,), bool
         Every image of the unit was measured.
-    e_int, flux_ujy : ndarray, shape (U,)
-        Shared by the members.
+    g_int_mod, flux_ujy : ndarray, shape (U,)
+        Intrinsic ``|g|`` (row column ``e_int``) and flux (µJy), shared by the members.
     snr_min, e_meas_max : ndarray, shape (U,)
         Smallest SNR and largest ``|ê|`` over the unit's images (NaN if not ``ok``).
     """
 
     def __init__(self, rows: dict, *, ring: int, n_signs: int):
+        missing = [c for c in _ROW_FIELDS if c not in rows]
+        if missing:
+            raise DataError(f"shear rows lack the column(s) {missing}")
         order = np.lexsort((-rows["sign"], rows["member"], rows["unit"], rows["field"]))
         r = {k: np.asarray(v)[order] for k, v in rows.items()}
         per = ring * n_signs
         n = len(r["field"])
         if n == 0 or n % per:
-            raise ValueError(f"{n} rows do not make whole units of {ring} x {n_signs} images")
+            raise DataError(f"{n} rows do not make whole units of {ring} x {n_signs} images")
         u = n // per
         shape = (u, ring, n_signs)
         key = np.stack([r["field"], r["unit"]], axis=1).reshape(u, per, 2)
         if np.any(key != key[:, :1, :]):
-            raise ValueError("incomplete units: every unit needs all its ring members and "
-                             "shear signs")
+            raise DataError("incomplete units: every unit needs all its ring members and "
+                            "shear signs")
         self.n_units, self.ring, self.n_signs = u, ring, n_signs
         self.field = key[:, 0, 0].copy()
         self.unit = key[:, 0, 1].copy()
@@ -129,7 +145,7 @@ class UnitTable:
         self.weight = r["weight"].reshape(shape)
         good = (r["flag"] == 0) & np.isfinite(r["e1"]) & np.isfinite(r["e2"])
         self.ok = good.reshape(u, per).all(axis=1)
-        self.e_int = r["e_int"].reshape(u, per)[:, 0].copy()
+        self.g_int_mod = r["e_int"].reshape(u, per)[:, 0].copy()
         self.flux_ujy = 1e6 * r["flux_jy"].reshape(u, per)[:, 0]
         self.snr_min = r["snr"].reshape(u, per).min(axis=1)
         emod = np.hypot(r["e1"], r["e2"]).reshape(u, per)
@@ -138,7 +154,7 @@ class UnitTable:
         self.n_flagged = int((~good).sum())
 
     def cut_variable(self, name: str) -> np.ndarray:
-        return {"emax": self.e_int, "emax_measured": self.e_meas_max,
+        return {"emax": self.g_int_mod, "emax_measured": self.e_meas_max,
                 "flux_min": self.flux_ujy, "snr_min": self.snr_min}[name]
 
     def unit_weights(self, estimator: str) -> np.ndarray:
@@ -147,7 +163,7 @@ class UnitTable:
             return np.ones(self.n_units)
         if estimator == "weighted":
             return self.weight.reshape(self.n_units, -1).mean(axis=1)
-        raise ValueError(f"estimator must be one of {ESTIMATORS}, got {estimator!r}")
+        raise ConfigError("estimator", estimator, f"one of {ESTIMATORS}")
 
 
 def unit_table(rows: dict, *, ring: int, protocol: str) -> UnitTable:
@@ -189,34 +205,6 @@ def field_shears(t: UnitTable, estimator: str = "weighted", mask=None):
     keep = wsum > 0
     ghat = tot[keep] / wsum[keep, None, None]
     return fields[keep], gamma[keep], ghat, n_units[keep]
-
-
-def ols(x, y):
-    """Least squares ``y = a + b x`` along the last axis (any leading shape).
-
-    Returns
-    -------
-    slope, intercept, slope_err, intercept_err : ndarray
-        Standard errors from the residual scatter (NaN with fewer than 3 points).
-    """
-    x = np.asarray(x, float)
-    y = np.asarray(y, float)
-    n = x.shape[-1]
-    xm = x.mean(axis=-1, keepdims=True)
-    ym = y.mean(axis=-1, keepdims=True)
-    dx = x - xm
-    sxx = np.sum(dx * dx, axis=-1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        b = np.sum(dx * (y - ym), axis=-1) / sxx
-        a = ym[..., 0] - b * xm[..., 0]
-        if n >= 3:
-            res = y - a[..., None] - b[..., None] * x
-            s2 = np.sum(res * res, axis=-1) / (n - 2)
-            b_err = np.sqrt(s2 / sxx)
-            a_err = np.sqrt(s2 * (1.0 / n + xm[..., 0] ** 2 / sxx))
-        else:
-            b_err = a_err = np.full(np.shape(b), np.nan)
-    return b, a, b_err, a_err
 
 
 def fit_bias(gamma, ghat, protocol: str):
@@ -316,7 +304,7 @@ def shear_bias(t: UnitTable, *, protocol: str, estimator: str = "weighted",
                                       "C_err_units", "M_err_ols", "C_err_ols")})
         return est
     m, c, m_ols, c_ols = fit_bias(gamma, ghat, protocol)
-    eidx = ESTIMATORS.index(estimator)
+    eidx = _estimator_index(estimator)
     m_err, c_err = _field_bootstrap(gamma, ghat, protocol, n_boot,
                                     _boot_rng(seed, _BOOT_FIELDS, eidx))
     est.update({"M": _finite_list(m), "C": _finite_list(c), "M_err": _finite_list(m_err),
@@ -344,7 +332,10 @@ def selection_curves(t: UnitTable, *, protocol: str, estimator: str = "weighted"
         the thresholds, errors from the field bootstrap.
     """
     out = {}
-    eidx = ESTIMATORS.index(estimator)
+    eidx = _estimator_index(estimator)
+    unknown = [name for name in cuts if name not in CUTS]
+    if unknown:
+        raise ConfigError("cuts", unknown, f"names among {tuple(CUTS)}")
     for name in cuts:
         kind, label = CUTS[name]
         var = t.cut_variable(name)

@@ -1,9 +1,8 @@
 """Figures of a shear run: selection curves (Figs. 2-3 of the reference) and the field fit.
 
-matplotlib is imported inside the functions with the Agg backend, so no display is needed
-and ``import radioshear.shear`` stays light.  The SKA-Mid requirement
-``|M| <= 6.7e-3``, ``|C| <= 8.2e-4`` (Brown et al. 2015, the reference's section 4) is drawn
-as a grey band.
+matplotlib is imported inside the functions with the Agg backend, so no display is needed.
+The SKA-Mid requirement (:data:`radioshear.constants.REQUIREMENT_M`, ``REQUIREMENT_C``) is
+drawn as a grey band.
 """
 
 from __future__ import annotations
@@ -12,25 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["REQUIREMENT_M", "REQUIREMENT_C", "plot_selection", "plot_selection_curves",
-           "plot_field_fit"]
+from ..constants import REQUIREMENT_C, REQUIREMENT_M
+from ._common import as_float_array as _arr
+from ._common import pyplot, save_png
 
-#: SKA-Mid requirement on the multiplicative and additive shear bias (5000 deg² survey).
-REQUIREMENT_M = 6.7e-3
-REQUIREMENT_C = 8.2e-4
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _arr(values):
-    return np.array([np.nan if v is None else v for v in values], float)
+__all__ = ["plot_selection", "plot_selection_curves", "plot_field_fit"]
 
 
 def _ylim(ax, curve, key, scale, req):
@@ -59,7 +44,7 @@ def plot_selection(curve: dict, path, *, title: str = "") -> Path:
     path : path-like
         Output PNG.
     """
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
     x = _arr(curve["thresholds"])
     scale = {"M": 1e3, "C": 1e4}
@@ -84,9 +69,7 @@ def plot_selection(curve: dict, path, *, title: str = "") -> Path:
         fig.suptitle(title, fontsize=10)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_png(fig, path, dpi=120)
 
 
 def plot_selection_curves(curves: dict, out_dir, *, title: str = "") -> list[Path]:
@@ -104,7 +87,7 @@ def plot_field_fit(fields: dict, path, *, title: str = "") -> Path:
     residual per field: ``ĝ − γ`` for pairs, ``(ĝ₊ − ĝ₋)/2 − γ`` for paired noise) and ``M``,
     ``C_fit`` (slope and intercept of that fit).
     """
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True, sharey=True)
     for a, ax in enumerate(axes):
         x = _arr(fields["gamma"][a])
@@ -120,7 +103,4 @@ def plot_field_fit(fields: dict, path, *, title: str = "") -> Path:
         ax.set_ylabel("shear residual [10⁻³]")
     if title:
         fig.suptitle(title, fontsize=10)
-    path = Path(path)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_png(fig, path, dpi=120)
