@@ -11,12 +11,21 @@ import pytest
 from radioshear.constants import ARCSEC_TO_RAD, SPEED_OF_LIGHT
 from radioshear.conventions import (
     chi_to_g,
+    d4_g_signs,
     from_ducc,
     g_from_modulus_angle,
+    g_from_radiolensfit,
     g_to_chi,
+    g_to_radiolensfit,
+    mirror_g,
+    rotate90_g,
     rotate_g,
+    scale_from_radiolensfit,
+    scale_to_radiolensfit,
+    shear_matrix,
     to_ducc,
 )
+from radioshear.errors import DataError
 from radioshear.observation import predict_image
 
 PIX_RAD = 0.143 * ARCSEC_TO_RAD
@@ -359,3 +368,145 @@ class TestVisibilityPhase:
                             epsilon=1e-10, wgridding=True)[:, 0]
         ref = _dft(img, uvw, pix, FREQ_HZ, wterm=True)
         np.testing.assert_allclose(vis, ref, rtol=0, atol=1e-4)
+
+
+# --------------------------------------------------------------------------- shear matrix
+
+
+def _measured_g(arr):
+    """g of an image from its unweighted second moments (x = columns, y = rows)."""
+    _, _, ixx, iyy, ixy = _moments(arr)
+    tr = ixx + iyy
+    return chi_to_g((ixx - iyy) / tr, 2 * ixy / tr)
+
+
+class TestShearMatrix:
+    def test_matches_galsim_get_matrix(self):
+        g1, g2 = _random_g(201, 300)
+        for a, b in zip(g1, g2, strict=True):
+            want = galsim.Shear(g1=float(a), g2=float(b)).getMatrix()
+            np.testing.assert_allclose(shear_matrix(float(a), float(b)), want, rtol=0,
+                                       atol=1e-13 * np.max(np.abs(want)))
+
+    def test_symmetric_unit_determinant_and_axes(self):
+        for g1, g2 in [(0.0, 0.0), (0.3, 0.0), (0.1, -0.4), (-0.55, 0.55)]:
+            s = shear_matrix(g1, g2)
+            g = np.hypot(g1, g2)
+            assert np.array_equal(s, s.T)
+            assert np.linalg.det(s) == pytest.approx(1.0, abs=1e-14)
+            # semi-axes (1 ± |g|)/sqrt(1 - |g|²): axis ratio (1 - |g|)/(1 + |g|)
+            lo, hi = np.linalg.eigvalsh(s)
+            assert hi == pytest.approx((1 + g) / np.sqrt(1 - g * g), rel=1e-14)
+            assert lo == pytest.approx((1 - g) / np.sqrt(1 - g * g), rel=1e-14)
+        assert np.array_equal(shear_matrix(0.0, 0.0), np.eye(2))
+
+    def test_covariance_of_sheared_galsim_gaussian(self):
+        """A round Gaussian of covariance σ² 1 sheared by g has covariance S σ² Sᵀ."""
+        sigma, scale = 0.8, 0.1
+        for g1, g2 in [(0.3, 0.0), (0.1, -0.35), (-0.2, 0.25)]:
+            arr = _draw(galsim.Gaussian(sigma=sigma).shear(g1=g1, g2=g2), n=128, scale=scale)
+            _, _, ixx, iyy, ixy = _moments(arr)
+            s = shear_matrix(g1, g2)
+            want = s @ (np.eye(2) * (sigma / scale) ** 2) @ s.T
+            np.testing.assert_allclose([[ixx, ixy], [ixy, iyy]], want, rtol=1e-6, atol=1e-6)
+
+    @pytest.mark.parametrize("g", [(1.0, 0.0), (0.8, 0.7), (np.nan, 0.0)])
+    def test_no_shear_beyond_unit_modulus(self, g):
+        with pytest.raises(DataError):
+            shear_matrix(*g)
+
+
+# --------------------------------------------------------------------------- grid symmetries
+
+
+class TestGridSymmetries:
+    def test_rotate90_exact_and_agrees_with_rotate_g(self):
+        g1, g2 = _random_g(202, 100)
+        for k in range(-3, 8):
+            r1, r2 = rotate90_g(g1, g2, k)
+            s = 1.0 if k % 2 == 0 else -1.0
+            assert np.array_equal(r1, s * g1) and np.array_equal(r2, s * g2)
+            w1, w2 = rotate_g(g1, g2, k * np.pi / 2)
+            np.testing.assert_allclose(r1, w1, atol=1e-14)
+            np.testing.assert_allclose(r2, w2, atol=1e-14)
+
+    def test_mirror_is_an_exact_involution_keeping_dtype(self):
+        g = np.array([0.25, -0.125], np.float32)
+        m1, m2 = mirror_g(g[0], g[1])
+        assert m1 == g[0] and m2 == -g[1] and m2.dtype == np.float32
+        assert mirror_g(*mirror_g(0.3, -0.2)) == (0.3, -0.2)
+
+    def test_d4_signs_compose_mirror_then_rotation(self):
+        for k in range(8):
+            for f in (False, True):
+                s1, s2 = d4_g_signs(k, f)
+                a, b = mirror_g(0.3, -0.2) if f else (0.3, -0.2)
+                assert (s1 * 0.3, s2 * -0.2) == rotate90_g(a, b, k)
+                assert {s1, s2} <= {1.0, -1.0}
+
+    @pytest.mark.parametrize("mirror", [False, True])
+    @pytest.mark.parametrize("k", [0, 1, 2, 3])
+    def test_d4_signs_on_galsim_images(self, k, mirror):
+        """np.rot90 (either sense) and a flip of the rows of a GalSim image of g: the
+        measured g of the transformed image is d4_g_signs(k, mirror) ⊙ the measured g."""
+        g1, g2 = 0.2, -0.3
+        arr = _draw(galsim.Gaussian(sigma=0.8).shear(g1=g1, g2=g2))
+        h1, h2 = _measured_g(arr)
+        assert (h1, h2) == pytest.approx((g1, g2), abs=1e-4)
+        out = np.rot90(arr[::-1, :] if mirror else arr, k)
+        m1, m2 = _measured_g(out)
+        s1, s2 = d4_g_signs(k, mirror)
+        assert (m1, m2) == pytest.approx((s1 * h1, s2 * h2), abs=1e-12)
+
+    def test_mirror_of_columns_also_conjugates(self):
+        g1, g2 = 0.15, 0.35
+        arr = _draw(galsim.Gaussian(sigma=0.8).shear(g1=g1, g2=g2))
+        assert _measured_g(arr[:, ::-1]) == pytest.approx(mirror_g(*_measured_g(arr)),
+                                                          abs=1e-12)
+
+
+# --------------------------------------------------------------------------- RadioLensfit2
+
+
+class TestRadioLensfitFrame:
+    def test_conversions_are_inverse_and_conjugate(self):
+        g1, g2 = _random_g(203, 200)
+        e1, e2 = g_to_radiolensfit(g1, g2)
+        assert np.array_equal(e1, g1) and np.array_equal(e2, -g2)
+        h1, h2 = g_from_radiolensfit(e1, e2)
+        assert np.array_equal(h1, g1) and np.array_equal(h2, g2)
+
+    @pytest.mark.parametrize("g", [(0.3, 0.0), (0.0, 0.3), (0.2, -0.25), (-0.1, 0.4)])
+    def test_galsim_profile_orientation_east_of_north(self, g):
+        """A GalSim profile sheared by g (radioshear's frame, x West): its moments in
+        (l, m) = (-x, y), orientation measured from East towards North, give
+        RadioLensfit2's e, and g_from_radiolensfit(e) = g."""
+        arr = _draw(galsim.Gaussian(sigma=0.8).shear(g1=g[0], g2=g[1]))
+        _, _, ixx, iyy, ixy = _moments(arr)
+        qll, qmm, qlm = ixx, iyy, -ixy  # l = -x, m = y
+        chi = np.hypot(qll - qmm, 2 * qlm) / (qll + qmm)
+        theta_en = 0.5 * np.arctan2(2 * qlm, qll - qmm)  # from East (l) towards North (m)
+        mod = np.hypot(*chi_to_g(chi, 0.0))
+        e1, e2 = mod * np.cos(2 * theta_en), mod * np.sin(2 * theta_en)
+        h = _measured_g(arr)  # the same moments in radioshear's frame
+        assert h == pytest.approx(g, abs=1e-4)
+        assert g_from_radiolensfit(e1, e2) == pytest.approx(h, abs=1e-12)
+        assert g_to_radiolensfit(*h) == pytest.approx((e1, e2), abs=1e-12)
+
+    def test_radiolensfit_matrix_and_scale_length(self):
+        """RadioLensfit2's profile f(|Ã (l, m)| / α_RLF), Ã = [[1-e1, -e2], [-e2, 1+e1]],
+        is radioshear's f(|S⁻¹ (x, y)| / α) with e = g_to_radiolensfit(g) and
+        α = scale_from_radiolensfit(α_RLF, e)."""
+        rng = np.random.default_rng(204)
+        g1, g2 = _random_g(205, 50, gmax=0.9)
+        for a, b in zip(g1, g2, strict=True):
+            e1, e2 = g_to_radiolensfit(a, b)
+            alpha_rlf = 0.7
+            alpha = scale_from_radiolensfit(alpha_rlf, e1, e2)
+            assert scale_to_radiolensfit(alpha, a, b) == pytest.approx(alpha_rlf, rel=1e-14)
+            x, y = rng.normal(size=(2, 20))
+            at = np.array([[1 - e1, -e2], [-e2, 1 + e1]])
+            r_rlf = np.hypot(*(at @ np.stack([-x, y]))) / alpha_rlf
+            r_rs = np.hypot(*(np.linalg.inv(shear_matrix(float(a), float(b)))
+                              @ np.stack([x, y]))) / alpha
+            np.testing.assert_allclose(r_rlf, r_rs, rtol=1e-12)

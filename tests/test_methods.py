@@ -13,7 +13,7 @@ from radioshear.errors import ConfigError, Flag
 from radioshear.imaging import PSFConvolver
 from radioshear.methods import available_methods, flag_names, get_method
 from radioshear.methods.registry import method_class
-from radioshear.metrics import linear_bias, shape_metrics
+from radioshear.metrics import linear_bias, ols, shape_metrics
 from radioshear.observation import Observation, Visibilities, instrument, observe, predict_image
 
 #: Noise-free recovery tolerance per method, |ê - g| / |g|.  moments measures the dirty
@@ -205,6 +205,8 @@ def test_unknown_method_and_bad_options():
         get_method("moments", estimator="XYZ")
     with pytest.raises(ConfigError, match="supercals.population"):
         get_method("supercals", population="/no/such/calibration.json")
+    with pytest.raises(ConfigError, match="supercals.grid"):  # (0.8, 0.8) has |g| > 1
+        get_method("supercals", population="none", grid=(0.0, 0.8))
 
 
 def test_flag_names():
@@ -254,6 +256,33 @@ def test_linear_bias_recovers_known_m_and_c():
     fit = linear_bias(e, est)
     assert abs(fit["m"] - 0.03) < 4 * fit["m_err"] and fit["m_err"] < 0.002
     assert abs(fit["c"] + 0.002) < 4 * fit["c_err"]
+
+
+def test_ols_against_polyfit_and_the_textbook_errors():
+    rng = np.random.default_rng(3)
+    x = rng.normal(0, 0.3, (4, 2, 50))
+    y = 0.7 + 1.3 * x + rng.normal(0, 0.1, x.shape)
+    b, a, b_err, a_err = ols(x, y)
+    assert b.shape == a.shape == b_err.shape == a_err.shape == (4, 2)
+    for i in np.ndindex(4, 2):
+        (pb, pa), cov = np.polyfit(x[i], y[i], 1, cov="unscaled")
+        res = y[i] - pa - pb * x[i]
+        s2 = res @ res / (x.shape[-1] - 2)
+        np.testing.assert_allclose([b[i], a[i]], [pb, pa], rtol=1e-12)
+        np.testing.assert_allclose([b_err[i], a_err[i]], np.sqrt(s2 * np.diag(cov)),
+                                   rtol=1e-10)
+
+
+def test_linear_bias_is_ols_of_the_residual():
+    rng = np.random.default_rng(4)
+    g = rng.normal(0, 0.3, 200)
+    e = 1.02 * g + 0.001 + rng.normal(0, 0.05, g.size)
+    fit = linear_bias(g, e)
+    want = ols(g, e - g)
+    assert [fit[k] for k in ("m", "c", "m_err", "c_err")] == [float(v) for v in want]
+    assert all(np.isnan(v) for v in linear_bias(g[:2], e[:2]).values())
+    _, _, b_err, a_err = ols(g[:2], e[:2])
+    assert np.isnan(b_err) and np.isnan(a_err)
 
 
 def test_shape_metrics_against_numpy():

@@ -213,6 +213,48 @@ def test_selection_curves_cut_whole_units():
     assert len(fl["M"]) == 2 and len(fl["M"][0]) == len(est.KEEP_FRACTIONS)
 
 
+def test_fit_bias_is_the_metrics_ols_fit():
+    """M and C come from radioshear.metrics.ols, the one straight-line fit."""
+    from radioshear.metrics import ols
+
+    rng = np.random.default_rng(11)
+    gamma = rng.uniform(-0.05, 0.05, (15, 2))
+    ghat = np.stack([1.02 * gamma + 1e-3, -0.98 * gamma + 1e-3], axis=1)
+    ghat = ghat + rng.normal(0, 1e-3, ghat.shape)
+    m, c, m_err, c_err = est.fit_bias(gamma, ghat[:, :1], "pairs")
+    for a in range(2):
+        want = ols(gamma[:, a], ghat[:, 0, a] - gamma[:, a])
+        np.testing.assert_allclose([m[a], c[a], m_err[a], c_err[a]], want, rtol=1e-12)
+    m, c, _, _ = est.fit_bias(gamma, ghat, "paired-noise")
+    for a in range(2):
+        d = 0.5 * (ghat[:, 0, a] - ghat[:, 1, a]) - gamma[:, a]
+        s_ = 0.5 * (ghat[:, 0, a] + ghat[:, 1, a])
+        assert m[a] == pytest.approx(ols(gamma[:, a], d)[0], rel=1e-12)
+        assert c[a] == pytest.approx(ols(gamma[:, a], s_)[1], rel=1e-12, abs=1e-15)
+
+
+def test_estimators_reject_bad_tables_and_names():
+    from radioshear.errors import DataError
+
+    rows = _synthetic(np.random.default_rng(4), n_fields=3, n_units=4, m=(0.0, 0.0),
+                      c=(0.0, 0.0), sigma=0.05)
+    with pytest.raises(DataError, match="whole units"):
+        est.unit_table({k: v[:-1] for k, v in rows.items()}, ring=2, protocol="pairs")
+    broken = dict(rows, unit=rows["unit"].copy())
+    broken["unit"][0] = 99
+    with pytest.raises(DataError, match="incomplete units"):
+        est.unit_table(broken, ring=2, protocol="pairs")
+    with pytest.raises(DataError, match="e_int"):
+        est.unit_table({k: v for k, v in rows.items() if k != "e_int"}, ring=2,
+                       protocol="pairs")
+    t = est.unit_table(rows, ring=2, protocol="pairs")
+    for call in (lambda: est.shear_bias(t, protocol="pairs", estimator="median"),
+                 lambda: est.selection_curves(t, protocol="pairs", estimator="median"),
+                 lambda: est.selection_curves(t, protocol="pairs", cuts=("nope",))):
+        with pytest.raises(ConfigError):
+            call()
+
+
 # --- the pipeline: protocols on real fields, determinism, resume, outputs --------------
 
 def _run(tmp, tiny_cfg, **kw):
