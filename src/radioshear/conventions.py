@@ -63,23 +63,24 @@ dimensionless, components ``1, 2`` in the convention above; arrays of pairs have
 ``(n, 2)``.  Fluxes are ``flux_jy`` (Jy), sizes ``hlr_arcsec`` (half-light radius,
 arcsec) or ``scale_arcsec`` (exponential scale length α, arcsec), ``sersic_n``.
 
-=====================================  ==================  =============  ===============
-level (where)                          true / intrinsic g  applied shear  measured ê
-=====================================  ==================  =============  ===============
-population record ``Galaxy``           ``g1, g2``          --             --
-dataset catalogue / ``obs.catalogue``  ``g1, g2``          --             --
-shape method ``ShapeResult``           --                  --             ``e1, e2``
-metrics (``radioshear.metrics``)       ``g_true``          --             ``e_est``
-bench table (``bench`` results)        ``e1_true, e2_true``  --           ``e1, e2``
-simulation rows (shear shards)         ``g1_int, g2_int``  ``gamma1, 2``  ``e1, e2``
-shear estimators ``UnitTable``         ``g_int_mod``       ``gamma``      ``e``, ``ghat``
-training set (``trainset.h5``)         ``g``               --             --
-=====================================  ==================  =============  ===============
+======================================  =====================  ==============  ============
+level (where)                           true / intrinsic g     shear           measured ê
+======================================  =====================  ==============  ============
+population record ``Galaxy``            ``g1, g2``             --              --
+dataset catalogue, ``obs.catalogue``    ``g1, g2``             --              --
+shape methods, ``ShapeResult``          --                     --              ``e1, e2``
+metrics (:mod:`radioshear.metrics`)     ``g_true``             --              ``e_est``
+bench table (``bench`` results)         ``e1_true, e2_true``   --              ``e1, e2``
+simulation rows (shear shards)          ``g1_int, g2_int``     ``gamma1, 2``   ``e1, e2``
+shear estimators (``UnitTable``)        ``g_int_mod``          ``gamma``       ``e``
+per-field shears (``field_shears``)     --                     ``gamma``       ``ghat``
+training set (``trainset.h5``)          ``g``                  --              --
+======================================  =====================  ==============  ============
 
 * Shear rows: ``g1_int, g2_int`` is the intrinsic g of that ring member (after its
-  rotation), before lensing; the image is lensed by ``sign × gamma``; ``UnitTable.ghat``
-  is the estimated per-field shear.  SuperCALS' extra columns ``e1_est`` / ``e1_src`` are
-  its measured shape before and after the source-level calibration.
+  rotation), before lensing; the image is lensed by ``sign × gamma``.  ``ghat`` is the
+  estimated shear of a field.  SuperCALS' extra columns ``e1_est`` / ``e1_src`` are its
+  measured shape before and after the source-level calibration.
 * Two on-disk names break the rule and are kept so that existing datasets and result files
   stay readable: the bench table's ``e1_true, e2_true`` (a true g, named ``e``) and the
   shear rows' ``e_int`` (the modulus ``|g_int|``; in memory ``UnitTable.g_int_mod``).

@@ -39,7 +39,9 @@ class ShapeResult:
     Attributes
     ----------
     e1, e2 : float
-        Ellipticity (reduced shear g); NaN when ``flag`` is non-zero and no estimate exists.
+        Measured ellipticity ê, an estimate of the reduced shear g
+        (:mod:`radioshear.conventions`, *Names*); NaN when ``flag`` is non-zero and no
+        estimate exists.
     e1_err, e2_err : float
         1-σ uncertainties where the method has them, else NaN.
     weight : float

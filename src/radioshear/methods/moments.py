@@ -34,8 +34,9 @@ def hsm_shape(image, psf, *, pixel_scale, estimator="REGAUSS", sky_var=0.0):
 
     Returns
     -------
-    g1, g2, err, sigma_arcsec : float
-        Reduced shear, its per-component error (NaN if unknown), the observed moments σ.
+    e1, e2, err, sigma_arcsec : float
+        Measured ellipticity (a reduced shear g, :mod:`radioshear.conventions`), its
+        per-component error (NaN if unknown), the observed moments σ (arcsec).
 
     Raises
     ------
@@ -49,12 +50,12 @@ def hsm_shape(image, psf, *, pixel_scale, estimator="REGAUSS", sky_var=0.0):
     r = galsim.hsm.EstimateShear(gi, pi, shear_est=estimator, sky_var=float(sky_var),
                                  strict=True)
     if estimator in ("REGAUSS", "LINEAR", "BJ"):
-        g1, g2 = chi_to_g(r.corrected_e1, r.corrected_e2)
+        e1, e2 = chi_to_g(r.corrected_e1, r.corrected_e2)
         err = 0.5 * r.corrected_shape_err if r.corrected_shape_err > 0 else math.nan
     else:  # KSB returns g
-        g1, g2 = r.corrected_g1, r.corrected_g2
+        e1, e2 = r.corrected_g1, r.corrected_g2
         err = r.corrected_shape_err if r.corrected_shape_err > 0 else math.nan
-    return float(g1), float(g2), float(err), float(r.moments_sigma * pixel_scale)
+    return float(e1), float(e2), float(err), float(r.moments_sigma * pixel_scale)
 
 
 @register("moments")
@@ -83,12 +84,12 @@ class MomentsMethod(ShapeMethod):
         if img.max() < 3.0 * obs.noise_rms:
             return ShapeResult.failed(Flag.NO_SIGNAL)
         try:
-            g1, g2, err, sigma = hsm_shape(img, _stamp(obs.psf_n, size),
+            e1, e2, err, sigma = hsm_shape(img, _stamp(obs.psf_n, size),
                                            pixel_scale=obs.pixel_scale_arcsec,
                                            estimator=self.options["estimator"],
                                            sky_var=obs.noise_rms**2)
         except galsim.GalSimError:
             return ShapeResult.failed(Flag.MEASUREMENT_FAILED)
         w = 1.0 / (SHAPE_NOISE**2 + (err if math.isfinite(err) else 0.0) ** 2)
-        return ShapeResult(e1=g1, e2=g2, e1_err=err, e2_err=err, weight=w,
+        return ShapeResult(e1=e1, e2=e2, e1_err=err, e2_err=err, weight=w,
                            extra={"sigma_arcsec": sigma})

@@ -146,7 +146,7 @@ class SuperCALS(ShapeMethod):
         beam = clean.beam
         beam_img = beam.image(n)
         restored = _stamp(clean.restored, n)
-        g1, g2, err, sigma_obs = hsm_shape(restored, beam_img, pixel_scale=pix,
+        e1, e2, err, sigma_obs = hsm_shape(restored, beam_img, pixel_scale=pix,
                                            estimator=est, sky_var=obs.noise_rms**2)
         flux = float(clean.model.sum())
         s_obs = sigma_obs / pix
@@ -154,8 +154,8 @@ class SuperCALS(ShapeMethod):
         s_gal2 = max(s_obs * s_obs - s_beam2, 0.25)
         residual = _stamp(clean.residual, n)
         obs_e = np.full(self.grid.shape, np.nan)
-        for k, (e1, e2) in enumerate(self.grid):
-            img = gaussian_restored(flux, np.eye(2) * s_gal2, beam, n, e1, e2) + residual
+        for k, (g1, g2) in enumerate(self.grid):
+            img = gaussian_restored(flux, np.eye(2) * s_gal2, beam, n, g1, g2) + residual
             try:
                 o1, o2, _, _ = hsm_shape(img, beam_img, pixel_scale=pix, estimator=est,
                                          sky_var=obs.noise_rms**2)
@@ -163,14 +163,14 @@ class SuperCALS(ShapeMethod):
                 continue
             obs_e[k] = (o1, o2)
         good = np.all(np.isfinite(obs_e), axis=1)
-        out = {"e_est": (g1, g2), "err": err, "flux_jy": flux, "size_px": math.sqrt(s_gal2),
+        out = {"e_est": (e1, e2), "err": err, "flux_jy": flux, "size_px": math.sqrt(s_gal2),
                "n_good": int(good.sum()), "n_iter": clean.n_iter}
         if good.sum() >= 6:
             a = _design(self.grid[good, 0], self.grid[good, 1])
             bias = obs_e[good] - self.grid[good]
             coef, *_ = np.linalg.lstsq(a, bias, rcond=None)
-            b = _design(g1, g2) @ coef
-            out["e_src"] = (g1 - b[0], g2 - b[1])
+            b = _design(e1, e2) @ coef
+            out["e_src"] = (e1 - b[0], e2 - b[1])
             out["coef"] = coef
         return out
 
