@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..conventions import shear_matrix
 from ..deconvolution import MSClean, MSCleanConfig
 from ..errors import ConfigError, Flag
 from .base import ShapeMethod, ShapeResult
@@ -55,9 +56,10 @@ def _design(e1, e2):
 
 
 def gaussian_restored(flux, cov_gal, beam, n, g1, g2):
-    """Elliptical Gaussian galaxy (flux Jy, covariance ``cov_gal`` px², then sheared by g)
-    convolved with the clean beam, in Jy/beam on an n×n stamp centred at [n//2, n//2]."""
-    s = np.array([[1 + g1, g2], [g2, 1 - g1]]) / math.sqrt(max(1 - g1 * g1 - g2 * g2, 1e-12))
+    """Elliptical Gaussian galaxy (flux Jy, covariance ``cov_gal`` px², then sheared by g:
+    ``S C Sᵀ`` with :func:`radioshear.conventions.shear_matrix`) convolved with the clean
+    beam, in Jy/beam on an n×n stamp centred at [n//2, n//2]."""
+    s = shear_matrix(g1, g2)
     cg = s @ cov_gal @ s.T
     c, sn = math.cos(beam.theta), math.sin(beam.theta)
     r = np.array([[c, -sn], [sn, c]])
@@ -123,6 +125,8 @@ class SuperCALS(ShapeMethod):
         self.calibration = load_calibration(population)
         g1, g2 = np.meshgrid(np.asarray(grid, float), np.asarray(grid, float), indexing="ij")
         self.grid = np.stack([g1.ravel(), g2.ravel()], axis=1)
+        if not np.all(np.hypot(self.grid[:, 0], self.grid[:, 1]) < 1):
+            raise ConfigError("supercals.grid", grid, "values whose pairs all have |g| < 1")
         self.options = {"estimator": estimator, "stamp": stamp,
                         "min_good_fraction": min_good_fraction, "population": population,
                         "n_injections": len(self.grid), "clean": repr(self.clean_config)}
@@ -142,7 +146,7 @@ class SuperCALS(ShapeMethod):
         beam = clean.beam
         beam_img = beam.image(n)
         restored = _stamp(clean.restored, n)
-        g1, g2, err, sigma_obs = hsm_shape(restored, beam_img, pixel_scale=pix,
+        e1, e2, err, sigma_obs = hsm_shape(restored, beam_img, pixel_scale=pix,
                                            estimator=est, sky_var=obs.noise_rms**2)
         flux = float(clean.model.sum())
         s_obs = sigma_obs / pix
@@ -150,8 +154,8 @@ class SuperCALS(ShapeMethod):
         s_gal2 = max(s_obs * s_obs - s_beam2, 0.25)
         residual = _stamp(clean.residual, n)
         obs_e = np.full(self.grid.shape, np.nan)
-        for k, (e1, e2) in enumerate(self.grid):
-            img = gaussian_restored(flux, np.eye(2) * s_gal2, beam, n, e1, e2) + residual
+        for k, (g1, g2) in enumerate(self.grid):
+            img = gaussian_restored(flux, np.eye(2) * s_gal2, beam, n, g1, g2) + residual
             try:
                 o1, o2, _, _ = hsm_shape(img, beam_img, pixel_scale=pix, estimator=est,
                                          sky_var=obs.noise_rms**2)
@@ -159,14 +163,14 @@ class SuperCALS(ShapeMethod):
                 continue
             obs_e[k] = (o1, o2)
         good = np.all(np.isfinite(obs_e), axis=1)
-        out = {"e_est": (g1, g2), "err": err, "flux_jy": flux, "size_px": math.sqrt(s_gal2),
+        out = {"e_est": (e1, e2), "err": err, "flux_jy": flux, "size_px": math.sqrt(s_gal2),
                "n_good": int(good.sum()), "n_iter": clean.n_iter}
         if good.sum() >= 6:
             a = _design(self.grid[good, 0], self.grid[good, 1])
             bias = obs_e[good] - self.grid[good]
             coef, *_ = np.linalg.lstsq(a, bias, rcond=None)
-            b = _design(g1, g2) @ coef
-            out["e_src"] = (g1 - b[0], g2 - b[1])
+            b = _design(e1, e2) @ coef
+            out["e_src"] = (e1 - b[0], e2 - b[1])
             out["coef"] = coef
         return out
 
@@ -196,21 +200,21 @@ class SuperCALS(ShapeMethod):
                            flag=int(flag), extra=extra)
 
 
-def fit_population_calibration(e_true: np.ndarray, e_src: np.ndarray) -> dict:
-    """Linear residual bias ``e_src − e_true = m e_true + c`` per component.
+def fit_population_calibration(g_true: np.ndarray, e_src: np.ndarray) -> dict:
+    """Linear residual bias ``e_src − g_true = m g_true + c`` per component.
 
     Parameters
     ----------
-    e_true, e_src : ndarray, shape (n, 2)
+    g_true, e_src : ndarray, shape (n, 2)
         True and source-calibrated ellipticities of resolved calibration sources.
     """
     from ..metrics import linear_bias
 
     m, m_err, c, c_err = [], [], [], []
     for a in range(2):
-        fit = linear_bias(e_true[:, a], e_src[:, a])
+        fit = linear_bias(g_true[:, a], e_src[:, a])
         m.append(fit["m"])
         m_err.append(fit["m_err"])
         c.append(fit["c"])
         c_err.append(fit["c_err"])
-    return {"m": m, "m_err": m_err, "c": c, "c_err": c_err, "n": int(len(e_true))}
+    return {"m": m, "m_err": m_err, "c": c, "c_err": c_err, "n": int(len(g_true))}
