@@ -12,7 +12,7 @@ imaged without the w-term,
 where P is the PSF.  The lags ``x - y`` of an N×N image span ``[-(N-1), N-1]``², so the PSF
 evaluated on a 2N×2N grid and one zero-padded 2N FFT convolution give D *exactly* (to the
 gridder's ε), for the cost of two real FFTs instead of degridding and gridding every
-visibility (:class:`PSFConvolver`).
+visibility (:class:`~radioshear.imaging.psf_operator.PSFOperator`).
 
 Noise
 -----
@@ -33,38 +33,10 @@ different visibility noise, so fields are exactly independent.
 from __future__ import annotations
 
 import numpy as np
-import scipy.fft
 
-__all__ = ["PSFConvolver", "NoiseTiler", "tile_correlation"]
+from ..errors import ConfigError
 
-
-class PSFConvolver:
-    """Exact dirty images of pixel models from a PSF on a 2N×2N grid.
-
-    Parameters
-    ----------
-    psf2 : ndarray, shape (2N, 2N), float64
-        PSF with its peak (lag 0) at pixel ``[N, N]``.
-    """
-
-    def __init__(self, psf2: np.ndarray):
-        psf2 = np.asarray(psf2, float)
-        if psf2.ndim != 2 or psf2.shape[0] != psf2.shape[1] or psf2.shape[0] % 4:
-            raise ValueError(f"psf2 must be (2N, 2N) with N even, got {psf2.shape}")
-        self.n = psf2.shape[0] // 2
-        self._psf_ft = scipy.fft.rfft2(scipy.fft.ifftshift(psf2), workers=1)
-
-    def __call__(self, model: np.ndarray) -> np.ndarray:
-        """Dirty image (Jy/beam) of ``model`` (Jy/pixel, shape (N, N) or (batch, N, N))."""
-        model = np.asarray(model, float)
-        n = self.n
-        if model.shape[-2:] != (n, n):
-            raise ValueError(f"model must be (..., {n}, {n}), got {model.shape}")
-        ft = scipy.fft.rfft2(model, s=(2 * n, 2 * n), workers=1)
-        out = scipy.fft.irfft2(ft * self._psf_ft, s=(2 * n, 2 * n), workers=1)
-        # output pixel x needs lag x - y; lag 0 sits at index 0 after ifftshift, and the
-        # model's pixel y = 0 is at index 0, so the image occupies [0:n, 0:n]
-        return np.ascontiguousarray(out[..., :n, :n])
+__all__ = ["NoiseTiler", "tile_correlation"]
 
 
 class NoiseTiler:
@@ -89,14 +61,14 @@ class NoiseTiler:
         import ducc0.nufft
 
         from ..constants import SPEED_OF_LIGHT
-        from .weighting import per_visibility
+        from ..observation.noise import per_visibility
 
         freq_hz = np.asarray(freq_hz, float)
         self.tile, self.gap = int(tile), int(gap)
         self.pitch = self.tile + self.gap
         self.per_side = big // self.pitch
         if self.per_side < 1:
-            raise ValueError(f"big = {big} must be at least tile + gap = {self.pitch}")
+            raise ConfigError("big", big, f"at least tile + gap = {self.pitch}")
         self.big = big + (big % 2)
         wsum = float(weights.sum())
         # single precision is ample for noise (ε = 1e-5 of its RMS); amplitudes w σ / Σw

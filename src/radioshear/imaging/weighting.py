@@ -24,16 +24,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..constants import BRIGGS_FIVE, SPEED_OF_LIGHT
+from ..observation.noise import per_visibility
 
 __all__ = ["imaging_weights", "grid_density", "per_visibility"]
-
-
-def per_visibility(values, shape) -> np.ndarray:
-    """Broadcast a per-row ``(nrow,)`` or per-visibility ``(nrow, nchan)`` array to ``shape``."""
-    values = np.asarray(values, float)
-    if values.ndim == 1:
-        values = values[:, None]
-    return np.broadcast_to(values, shape)
 
 
 def _cells(uvw_m, freq_hz, n, pixel_scale_rad):

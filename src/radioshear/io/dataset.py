@@ -261,7 +261,7 @@ class Dataset:
 
     def regenerate(self, i: int):
         """Re-simulate source ``i`` with its visibilities, from its seed (bit-identical)."""
-        from ..observation import simulate_source
+        from ..simulate import simulate_source
 
         cat = self.catalogue()[i]
         obs, _ = simulate_source(i, self.seed, self.config, path=self.manifest["path"],

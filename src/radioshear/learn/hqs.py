@@ -1,7 +1,8 @@
 r"""Plug-and-play reconstruction by half-quadratic splitting (HQS), batched.
 
 For a dirty image ``i_D = H i + n`` in σ units (unit noise variance; :mod:`radioshear.learn`),
-with ``H`` the circular convolution by the source's PSF on the N×N image grid, HQS
+with ``H`` the circular convolution by the source's PSF on the N×N image grid
+(:class:`radioshear.imaging.PSFOperator` with ``image_size = N``, torch backend), HQS
 alternates (section 3.1.3 of the reference, σ = 1):
 
 .. math::
@@ -79,9 +80,13 @@ class HQSSchedule:
 
 
 def psf_transfer(psf):
-    """``H`` in Fourier space: rfft2 of the (B, N, N) PSF with its peak at ``[N/2, N/2]``."""
-    torch = require_torch()
-    return torch.fft.rfft2(torch.fft.ifftshift(psf, dim=(-2, -1)))
+    """``H`` in Fourier space: the transfer function of the (B, N, N) PSF with its peak at
+    ``[N/2, N/2]``, i.e. :class:`~radioshear.imaging.PSFOperator` ``(psf, image_size=N,
+    backend="torch")`` -- the circular case of radioshear's one PSF operator."""
+    require_torch()
+    from ..imaging.psf_operator import PSFOperator
+
+    return PSFOperator(psf, image_size=psf.shape[-1], backend="torch").transfer
 
 
 def data_step(dirty_ft, h_ft, z, mu):

@@ -1,9 +1,9 @@
 """Training sets for DeepShape, simulated with the fast image path.
 
 A training set is ``P`` pointings with ``K`` galaxies each.  Pointing ``p`` draws its
-declination, galaxies and noise from :func:`radioshear.shear.fields.field_streams` with
+declination, galaxies and noise from :func:`radioshear.simulate.field_streams` with
 the set's seed and ``field = p`` -- the same streams as a shear field, without shear --
-and images every galaxy with one :class:`~radioshear.shear.fields.FieldImager` (exact PSF
+and images every galaxy with one :class:`~radioshear.simulate.FieldPointing` (exact PSF
 convolution, exact noise tiles; ``docs/simulator.md``).  Sharing a PSF between ``K``
 galaxies makes a set of 10⁴ galaxies cost minutes instead of an hour, while the ``P``
 PSFs still span the declination range.
@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -90,10 +89,11 @@ def make_trainset(out, *, n_pointings: int, per_pointing: int, seed: int, cfg=No
     from tqdm import tqdm
 
     from ..config import SimulationConfig
+    from ..io.atomic import atomic_path
     from ..population import draw_galaxy, render_galaxy
-    from ..shear.fields import FieldImager, draw_pointing, field_streams
+    from ..simulate import FieldPointing, draw_pointing, field_streams
 
-    for name, v in (("--pointings", n_pointings), ("--per-pointing", per_pointing)):
+    for name, v in (("n_pointings", n_pointings), ("per_pointing", per_pointing)):
         if not isinstance(v, int | np.integer) or v < 1:
             raise ConfigError(name, v, "a positive integer")
     if not 0.0 <= validation_fraction < 1.0:
@@ -119,7 +119,7 @@ def make_trainset(out, *, n_pointings: int, per_pointing: int, seed: int, cfg=No
     for p in range(n_pointings):
         streams = field_streams(seed, p)
         ra, dec = draw_pointing(streams["pointing"], cfg.population)
-        imager = FieldImager(cfg, dec, n_tiles=per_pointing)
+        imager = FieldPointing(cfg, dec, n_tiles=per_pointing)
         arr["psf"][p] = crop_center(imager.psf, n)
         arr["noise_rms"][p] = imager.noise_rms
         arr["dec_rad"][p] = dec
@@ -128,7 +128,7 @@ def make_trainset(out, *, n_pointings: int, per_pointing: int, seed: int, cfg=No
             gal = dataclasses.replace(draw_galaxy(streams["galaxies"], cfg.population),
                                       ra_rad=ra, dec_rad=dec)
             model = render_galaxy(gal, image_size=n, pixel_scale_arcsec=img.pixel_scale_arcsec)
-            obs, snr = imager.observe(model, imager.next_noise(streams["noise"]))
+            obs, snr = imager.observe_galaxy(model, imager.next_noise(streams["noise"]))
             arr["true"][i] = crop_center(model, SHAPE_CROP)
             arr["dirty"][i] = obs.dirty
             arr["g"][i] = gal.g1, gal.g2
@@ -137,8 +137,7 @@ def make_trainset(out, *, n_pointings: int, per_pointing: int, seed: int, cfg=No
             bar.update()
     bar.close()
     path = out / TRAINSET_FILE
-    tmp = path.with_suffix(".h5.partial")
-    with h5py.File(tmp, "w") as f:
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
         for k, v in arr.items():
             f.create_dataset(k, data=v)
         f.attrs.update(seed=int(seed), n_pointings=int(n_pointings),
@@ -146,7 +145,6 @@ def make_trainset(out, *, n_pointings: int, per_pointing: int, seed: int, cfg=No
                        validation_fraction=float(validation_fraction),
                        config=json.dumps(cfg.to_dict(), default=str),
                        command=command)
-    os.replace(tmp, path)
     return path
 
 

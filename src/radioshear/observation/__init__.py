@@ -1,19 +1,12 @@
-"""Observation: visibilities and noise of a pointing, and the per-source record."""
+"""Observation: model visibilities and noise of a pointing, and the per-source record.
 
+Nothing here images (that is :mod:`radioshear.imaging`, one layer up) or simulates a
+source end to end (:mod:`radioshear.simulate`, above imaging).
+"""
+
+from .noise import draw_noise, per_visibility
 from .predict import predict_exponential, predict_image, shear_matrix
 from .record import Observation, Visibilities
-from .simulate import (
-    PATHS,
-    Instrument,
-    draw_noise,
-    instrument,
-    observe,
-    simulate_source,
-    snr_from_lag_psf,
-    source_seed,
-    source_streams,
-)
 
 __all__ = ["predict_exponential", "predict_image", "shear_matrix", "Observation",
-           "Visibilities", "PATHS", "Instrument", "draw_noise", "instrument", "observe",
-           "simulate_source", "source_seed", "source_streams", "snr_from_lag_psf"]
+           "Visibilities", "draw_noise", "per_visibility"]

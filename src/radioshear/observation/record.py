@@ -6,10 +6,13 @@ import dataclasses
 
 import numpy as np
 
+from ..errors import DataError
+from .noise import per_visibility
+
 __all__ = ["Visibilities", "Observation"]
 
 
-@dataclasses.dataclass(frozen=True, eq=False)
+@dataclasses.dataclass(frozen=True, eq=False, kw_only=True)
 class Visibilities:
     """Calibrated Stokes-I visibilities of one pointing.
 
@@ -20,24 +23,29 @@ class Visibilities:
     vis : ndarray, shape (nrow, nchan), complex128, Jy
     sigma : ndarray, shape (nrow,) or (nrow, nchan), float64, Jy
         Noise standard deviation on each of Re and Im.
-    weight : ndarray, shape (nrow, nchan), float64
-        Imaging weights used for the dirty image and PSF.
+    weight : ndarray or None, shape (nrow, nchan), float64
+        Imaging weights used for the dirty image and PSF; None before imaging (a
+        Measurement Set as read, :func:`radioshear.io.ms.read_ms`).
     ant1, ant2 : ndarray, shape (nrow,), int32
     time_s : ndarray, shape (nrow,), float64
         Seconds from the middle of the track.
     model : ndarray or None, shape (nrow, nchan), complex128
         Noiseless model visibilities, when the simulator made them.
+    flag : ndarray or None, shape (nrow, nchan), bool
+        True where a visibility is unusable (flagged in a Measurement Set: its ``vis`` is 0
+        and its ``sigma`` inf); None when nothing is flagged (simulations).
     """
 
     uvw_m: np.ndarray
     freq_hz: np.ndarray
     vis: np.ndarray
     sigma: np.ndarray
-    weight: np.ndarray
+    weight: np.ndarray | None = None
     ant1: np.ndarray
     ant2: np.ndarray
     time_s: np.ndarray
     model: np.ndarray | None = None
+    flag: np.ndarray | None = None
 
     @property
     def nrow(self) -> int:
@@ -50,8 +58,8 @@ class Visibilities:
     def snr(self) -> float:
         """Visibility SNR ``sqrt(Σ |v|² / σ²)`` of the noiseless model (needs ``model``)."""
         if self.model is None:
-            raise ValueError("snr() needs the noiseless model visibilities")
-        from ..imaging.weighting import per_visibility
+            raise DataError("snr() needs the noiseless model visibilities (simulate with "
+                            "keep_visibilities=True)")
 
         s = per_visibility(self.sigma, self.model.shape)
         return float(np.sqrt(np.sum(np.abs(self.model) ** 2 / s**2)))

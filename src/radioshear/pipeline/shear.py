@@ -1,6 +1,6 @@
 """Shear recovery at scale: sharded shear fields on Dask, resumable, worker-independent.
 
-``run_shear`` simulates ``n_fields`` shear fields (:mod:`radioshear.shear.fields`),
+``run_shear`` simulates ``n_fields`` shear fields (:mod:`radioshear.simulate.fields`),
 measures every galaxy image with one shape method, and fits ``M`` and ``C``
 (:mod:`radioshear.shear.estimators`).
 
@@ -32,7 +32,7 @@ Output directory ``OUT``::
 Reproducibility: each shard is a pure function of ``(seed, configuration, fields, method,
 options, per_field, ring, protocol, shear_max)``, written to ``*.partial`` and renamed when
 complete.  A shard holds one array per column of
-:data:`radioshear.shear.fields.ROW_COLUMNS` (one row per galaxy image), ``shard_fields``
+:data:`radioshear.pipeline.fields.ROW_COLUMNS` (one row per galaxy image), ``shard_fields``
 and its timings ``t_setup, t_render, t_image, t_measure, t_total`` (wall seconds) and
 ``t_cpu`` (CPU seconds).  A killed run resumes by skipping complete shards; rerunning with
 more ``--fields`` (everything else the same) adds shards and keeps the finished ones (with
@@ -75,14 +75,14 @@ def shear_shard(root: str, k: int, fields: list, seed: int, config: dict, method
                 shear_max: float) -> int:
     """Simulate and measure fields ``fields``; write ``root/shards/shard-k.npz``; return k."""
     from ..methods import get_method
-    from ..shear.fields import ROW_COLUMNS, simulate_field
+    from .fields import ROW_COLUMNS, measure_field
 
     t0, c0 = time.perf_counter(), time.process_time()
     cfg = SimulationConfig.from_dict(config)
     m = get_method(method, **options)
     timing: dict = {}
-    parts = [simulate_field(f, seed=seed, cfg=cfg, method=m, per_field=per_field, ring=ring,
-                            protocol=protocol, shear_max=shear_max, timing=timing)
+    parts = [measure_field(f, seed=seed, cfg=cfg, method=m, per_field=per_field, ring=ring,
+                           protocol=protocol, shear_max=shear_max, timing=timing)
              for f in fields]
     rows = {c: np.concatenate([p[c] for p in parts]) for c in ROW_COLUMNS}
     timing["total"] = time.perf_counter() - t0
@@ -113,7 +113,7 @@ def _shard_ok(path: Path, fields: list, n_rows: int) -> bool:
 def load_rows(out, *, with_timing: bool = False, paths=None):
     """Per-image rows of ``paths`` (default: every shard under ``out/shards``), sorted by
     (field, unit, member, sign); with ``with_timing`` also the shards' summed timings."""
-    from ..shear.fields import ROW_COLUMNS
+    from .fields import ROW_COLUMNS
 
     if paths is None:
         paths = sorted((Path(out) / "shards").glob("shard-*.npz"))
@@ -260,7 +260,7 @@ def run_shear(*, method: str, n_fields: int, per_field: int, out, seed: int = 0,
     """
     from ..methods import available_methods
     from ..methods.registry import method_class
-    from ..shear.fields import PROTOCOLS, signs_of
+    from ..simulate.fields import PROTOCOLS, signs_of
 
     t_start = time.perf_counter()
     _check("--method", method, isinstance(method, str) and method in available_methods(),

@@ -1,6 +1,6 @@
 """Sharded, resumable, worker-count-independent dataset simulation (Dask for scale-out).
 
-Every source is simulated from its own seed (:func:`radioshear.observation.source_seed`),
+Every source is simulated from its own seed (:func:`radioshear.simulate.source_seed`),
 every shard is a pure function of ``(seed, configuration, shard index)`` and is written
 atomically, so
 
@@ -31,7 +31,7 @@ log = logging.getLogger(__name__)
 def simulate_shard(root: str, k: int, first: int, count: int, seed: int, config: dict,
                    path: str, store_visibilities: bool) -> int:
     """Simulate and write shard ``k`` (sources ``first .. first+count-1``); returns k."""
-    from ..observation import simulate_source
+    from ..simulate import simulate_source
 
     cfg = SimulationConfig.from_dict(config)
     observations, rows = [], []
@@ -96,7 +96,7 @@ def simulate_dataset(out, *, n: int, seed: int, config: SimulationConfig | None 
     scheduler : str, optional
         Address of an existing Dask scheduler; overrides ``workers``.
     path : {"fast", "visibility"}
-        Imaging path of :func:`radioshear.observation.observe` (same images to ~1e-9).
+        Imaging path of :func:`radioshear.simulate.observe` (same images to ~1e-9).
     store_visibilities : bool
         Store raw visibilities in the shards (~80 MB per source at full size).
 
@@ -104,7 +104,7 @@ def simulate_dataset(out, *, n: int, seed: int, config: SimulationConfig | None 
     -------
     Dataset
     """
-    from ..observation import PATHS
+    from ..simulate import PATHS
 
     cfg = SimulationConfig() if config is None else config
     for name, value, ok, what in (

@@ -11,7 +11,7 @@ from ..constants import DEG_TO_RAD, UJY_TO_JY
 from ..conventions import chi_to_g, g_from_modulus_angle
 from . import priors
 
-__all__ = ["Galaxy", "draw_galaxy", "CATALOGUE_COLUMNS"]
+__all__ = ["Galaxy", "draw_galaxy", "draw_position", "CATALOGUE_COLUMNS"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,8 +64,15 @@ def draw_galaxy(rng: np.random.Generator, cfg: PopulationConfig) -> Galaxy:
     e1, e2 = g_from_modulus_angle(mod, theta)
     if cfg.ellipticity_is_distortion:
         e1, e2 = chi_to_g(e1, e2)
+    ra, dec = draw_position(rng, cfg)
+    return Galaxy(flux_jy=flux_ujy * UJY_TO_JY, hlr_arcsec=hlr, sersic_n=n, g1=float(e1),
+                  g2=float(e2), ra_rad=ra, dec_rad=dec)
+
+
+def draw_position(rng: np.random.Generator, cfg: PopulationConfig) -> tuple[float, float]:
+    """``(ra, dec)`` in radians: ``sin δ`` uniform in ``[dec_min_deg, dec_max_deg]`` (drawn
+    first), then ``ra`` uniform in ``[0, 2π)`` -- a galaxy's position, or a pointing's."""
     s_lo, s_hi = np.sin(cfg.dec_min_deg * DEG_TO_RAD), np.sin(cfg.dec_max_deg * DEG_TO_RAD)
     dec = float(np.arcsin(rng.uniform(s_lo, s_hi)))
     ra = float(rng.uniform(0.0, 2.0 * np.pi))
-    return Galaxy(flux_jy=flux_ujy * UJY_TO_JY, hlr_arcsec=hlr, sersic_n=n, g1=float(e1),
-                  g2=float(e2), ra_rad=ra, dec_rad=dec)
+    return ra, dec
