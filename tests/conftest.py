@@ -19,7 +19,7 @@ def tiny_cfg() -> SimulationConfig:
 
 @pytest.fixture(scope="session")
 def tiny_coverage(tiny_cfg):
-    from radioshear.observation import instrument
+    from radioshear.telescope import instrument
 
     inst = instrument(tiny_cfg.telescope)
     return inst, inst.coverage(np.deg2rad(-30.0))

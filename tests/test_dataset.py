@@ -8,8 +8,8 @@ import pytest
 
 from radioshear.errors import DatasetError
 from radioshear.io.dataset import Dataset
-from radioshear.observation import simulate_source
 from radioshear.pipeline import simulate, simulate_dataset
+from radioshear.simulate import simulate_source
 
 
 def _arrays(ds):

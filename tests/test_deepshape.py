@@ -527,16 +527,16 @@ def test_shipped_model_direction_on_rendered_galaxies():
     from radioshear.config import SimulationConfig
     from radioshear.population import render_galaxy
     from radioshear.population.catalogue import Galaxy
-    from radioshear.shear.fields import FieldImager
+    from radioshear.simulate import FieldPointing
 
-    imager = FieldImager(SimulationConfig(), np.deg2rad(-30.0), n_tiles=1)
+    imager = FieldPointing(SimulationConfig(), np.deg2rad(-30.0), n_tiles=1)
     m = __import__("radioshear.methods", fromlist=["get_method"]).get_method("deepshape")
     obs = []
     for g in [(0.3, 0.0), (0.0, 0.3), (-0.3, 0.0), (0.0, -0.3)]:
         gal = Galaxy(flux_jy=1.2e-4, hlr_arcsec=0.7, sersic_n=1.0, g1=g[0], g2=g[1],
                      ra_rad=0.0, dec_rad=-0.5)
         model = render_galaxy(gal, image_size=128, pixel_scale_arcsec=0.143)
-        o, _ = imager.observe(model, np.zeros((128, 128)))
+        o, _ = imager.observe_galaxy(model, np.zeros((128, 128)))
         obs.append(o)
     e = np.array([[r.e1, r.e2] for r in m.measure_many(obs)])
     np.testing.assert_allclose(e, [[0.3, 0], [0, 0.3], [-0.3, 0], [0, -0.3]], atol=0.06)

@@ -11,9 +11,9 @@ from astropy.wcs import WCS
 
 from radioshear.config import ImagingConfig, SimulationConfig, TelescopeConfig
 from radioshear.constants import ARCSEC_TO_RAD
-from radioshear.errors import DatasetError
+from radioshear.errors import DataError, DatasetError
 from radioshear.io.fits import image_wcs, write_fits
-from radioshear.observation import simulate_source
+from radioshear.simulate import simulate_source
 
 N = 64
 CFG = SimulationConfig(telescope=TelescopeConfig(duration_h=1.0, integration_s=600.0),
@@ -128,7 +128,7 @@ def test_missing_directory(obs, tmp_path):
 
 
 def test_bad_shapes(obs, tmp_path):
-    with pytest.raises(ValueError, match="2N, 2N"):
+    with pytest.raises(DataError, match="2N, 2N"):
         write_fits(tmp_path / "x", dataclasses.replace(obs, psf=obs.psf_n))
 
 

@@ -4,15 +4,19 @@ import numpy as np
 import pytest
 
 from radioshear.constants import ARCSEC_TO_RAD, SPEED_OF_LIGHT
+from radioshear.errors import DataError
 from radioshear.imaging import (
+    PointingGridder,
+    PointingImager,
     PSFConvolver,
+    PSFOperator,
     grid_image,
+    image_visibilities,
     imaging_weights,
     noise_rms,
     psf_image,
 )
-from radioshear.imaging.gridder import PointingGridder
-from radioshear.observation import predict_exponential, predict_image
+from radioshear.observation import Visibilities, predict_exponential, predict_image
 
 PIX = 0.143 * ARCSEC_TO_RAD
 
@@ -63,7 +67,7 @@ def test_exponential_at_zero_spacing_is_flux_and_decreases():
 
 def test_snr_identity_matches_direct_sum(tiny_cfg):
     """Parseval-type identity: Σ|V|²/σ² = Σ_Δ A(Δ) Q(Δ) (fast path) equals the direct sum."""
-    from radioshear.observation import simulate_source
+    from radioshear.simulate import simulate_source
 
     _, fast = simulate_source(3, 9, tiny_cfg, path="fast")
     _, vis = simulate_source(3, 9, tiny_cfg, path="visibility")
@@ -200,7 +204,7 @@ def test_psf_is_even_with_unit_peak(tiny_coverage):
 
 # --- fast path ---------------------------------------------------------------------------
 def test_fast_path_equals_visibility_path(tiny_cfg):
-    from radioshear.observation import simulate_source
+    from radioshear.simulate import simulate_source
 
     fast, _ = simulate_source(1, 5, tiny_cfg, path="fast")
     slow, _ = simulate_source(1, 5, tiny_cfg, path="visibility")
@@ -242,7 +246,7 @@ def test_reference_noise_level_is_071_microjansky():
     """Full reference set-up (1,853,376 visibilities, R = -0.5): pixel RMS ≈ 0.71 µJy."""
     from radioshear.config import SimulationConfig
     from radioshear.constants import REFERENCE_PIXEL_NOISE_JY
-    from radioshear.observation import observe
+    from radioshear.simulate import observe
 
     cfg = SimulationConfig()
     obs, snr = observe(np.zeros((128, 128)), dec_rad=np.deg2rad(-30.0), tel=cfg.telescope,
@@ -253,3 +257,111 @@ def test_reference_noise_level_is_071_microjansky():
     # ~3000 independent beams in a 128² image: the empirical RMS is within ~3 % of exact
     assert measured == pytest.approx(obs.noise_rms, rel=0.06)
     assert obs.noise_rms == pytest.approx(0.6995e-6, rel=0.005)  # δ = -30°, docs/simulator.md
+
+
+# --- the one PSF operator and the one imaging step ---------------------------------------
+def test_psf_operator_is_adjoint_and_symmetric(tiny_coverage, rng):
+    """<A x, y> = <x, Aᵀ y> to float precision (deepinv's adjointness test), on a PSF that
+    is not even (a random one) and on a real, even PSF (A = Aᵀ)."""
+    x, y = rng.standard_normal((2, 3, 64, 64))
+    op = PSFOperator(rng.standard_normal((128, 128)))
+    lhs, rhs = np.sum(op.A(x) * y), np.sum(x * op.A_adjoint(y))
+    assert lhs == pytest.approx(rhs, rel=1e-12)
+    inst, cov = tiny_coverage
+    w = rng.uniform(0.5, 2.0, (cov.nrow, 1))
+    even = PointingGridder(cov.uvw_m, inst.freq_hz, n=64, pixel_scale_rad=PIX,
+                           epsilon=1e-9).psf_pair(w, w)[0] / w.sum()
+    op = PSFOperator(even)
+    np.testing.assert_allclose(op.A_adjoint(y[0]), op.A(y[0]), atol=1e-13)
+    assert np.sum(op.A(x[0]) * y[0]) == pytest.approx(np.sum(x[0] * op.A_adjoint(y[0])),
+                                                      rel=1e-12)
+    assert PSFConvolver is PSFOperator
+    with pytest.raises(DataError, match="2N"):
+        PSFOperator(np.ones((66, 66)))
+    with pytest.raises(DataError, match="image must be"):
+        op.A(np.ones((32, 32)))
+
+
+def test_torch_psf_operator_is_the_same_operator(rng):
+    """The torch backend (HQS) runs the same definition: equal to numpy, and adjoint."""
+    torch = pytest.importorskip("torch")
+    from radioshear.learn.hqs import psf_transfer
+
+    psf = rng.standard_normal((2, 64, 64))
+    x, y = rng.standard_normal((2, 2, 64, 64))
+    for size in (32, 64):  # linear (2N PSF) and circular (N PSF)
+        np_op = PSFOperator(psf, image_size=size)
+        t_op = PSFOperator(torch.tensor(psf), image_size=size, backend="torch")
+        xs, ys = x[..., :size, :size], y[..., :size, :size]
+        np.testing.assert_allclose(t_op.A(torch.tensor(xs)).numpy(), np_op.A(xs), atol=1e-12)
+        at = t_op.A_adjoint(torch.tensor(ys)).numpy()
+        np.testing.assert_allclose(at, np_op.A_adjoint(ys), atol=1e-12)
+        lhs = float((t_op.A(torch.tensor(xs)) * torch.tensor(ys)).sum())
+        assert lhs == pytest.approx(float(np.sum(xs * at)), rel=1e-12)
+    np.testing.assert_array_equal(psf_transfer(torch.tensor(psf)).numpy(),
+                                  PSFOperator(torch.tensor(psf), image_size=64,
+                                              backend="torch").transfer.numpy())
+
+
+def test_pointing_gridder_predict_and_image_are_adjoint(tiny_coverage, rng):
+    """<W P x, v> = <x, Re Pᴴ W v>: PointingGridder.predict against .image (as for the
+    wgridder functions above)."""
+    inst, cov = tiny_coverage
+    model = rng.standard_normal((64, 64))
+    vis = rng.standard_normal((cov.nrow, 1)) + 1j * rng.standard_normal((cov.nrow, 1))
+    w = rng.uniform(0.5, 2.0, (cov.nrow, 1))
+    gr = PointingGridder(cov.uvw_m, inst.freq_hz, n=64, pixel_scale_rad=PIX, epsilon=1e-10)
+    lhs = np.sum(w * (vis * np.conj(gr.predict(model))).real)
+    rhs = np.sum(model * gr.image(vis, w))
+    assert lhs == pytest.approx(rhs, rel=1e-8)
+
+
+def test_snr_lag_sum_and_parseval_agree(tiny_cfg, rng):
+    from radioshear.simulate import Pointing
+
+    p = Pointing(tiny_cfg.telescope, tiny_cfg.imaging, dec_rad=np.deg2rad(-40.0))
+    model = np.zeros((64, 64))
+    model[28:36, 30:38] = rng.uniform(0, 1e-5, (8, 8))
+    dirty, snr = p.imager.operator.A_and_snr(model)
+    np.testing.assert_array_equal(dirty, p.imager.operator.A(model))
+    assert p.imager.operator.snr(model) == pytest.approx(snr, rel=1e-12)
+    mv = p.imager.predict(model)
+    direct = np.sqrt(np.sum(np.abs(mv) ** 2 / p.sigma[:, None] ** 2))
+    assert snr == pytest.approx(direct, rel=1e-7)
+
+
+@pytest.mark.parametrize("wgridding", [False, True])
+def test_image_visibilities_is_the_one_imaging_step(tiny_cfg, tiny_coverage, rng, wgridding):
+    """image_visibilities = weights + dirty/Σw + PSF/Σw + sqrt(Σw²σ²)/Σw, flags weight 0."""
+    import dataclasses
+
+    inst, cov = tiny_coverage
+    img = dataclasses.replace(tiny_cfg.imaging, wgridding=wgridding)
+    sigma = inst.sigma_rows()
+    vis = rng.standard_normal((cov.nrow, 1)) + 1j * rng.standard_normal((cov.nrow, 1))
+    rec = Visibilities(uvw_m=cov.uvw_m, freq_hz=inst.freq_hz, vis=vis, sigma=sigma,
+                       ant1=cov.ant1, ant2=cov.ant2, time_s=cov.time_s)
+    out = image_visibilities(rec, img)
+    w = imaging_weights(cov.uvw_m, inst.freq_hz, sigma, weighting=img.weighting,
+                        robust=img.robust, n=64, pixel_scale_rad=img.pixel_scale_rad)
+    np.testing.assert_array_equal(out.weights, w)
+    assert out.wsum == pytest.approx(w.sum(), rel=1e-15)
+    assert out.noise_rms == noise_rms(w, sigma)
+    grid = dict(pixel_scale_rad=img.pixel_scale_rad, epsilon=img.epsilon, wgridding=wgridding)
+    ref = grid_image(vis, cov.uvw_m, inst.freq_hz, w, npix=64, **grid) / w.sum()
+    np.testing.assert_allclose(out.dirty, ref, atol=1e-6 * np.abs(ref).max())
+    psf = psf_image(cov.uvw_m, inst.freq_hz, w, npix=128, **grid)
+    np.testing.assert_allclose(out.psf, psf, atol=1e-6)
+    assert (out.lag_natural is None) == wgridding
+    obs = out.observation(visibilities=rec, source_id=4, dec_rad=-0.5)
+    assert obs.visibilities.weight is out.weights and obs.source_id == 4
+    assert obs.noise_rms == out.noise_rms and obs.psf is out.psf
+    # flagged visibilities get weight 0 and no noise; the imager images more data
+    flag = np.zeros((cov.nrow, 1), bool)
+    flag[:5] = True
+    fl = image_visibilities(dataclasses.replace(rec, flag=flag), img)
+    assert np.all(fl.weights[:5] == 0) and np.all(fl.weights[5:] > 0)
+    np.testing.assert_array_equal(fl.imager.dirty(vis), fl.dirty)
+    with pytest.raises(DataError, match="weight 0"):
+        PointingImager(cov.uvw_m, inst.freq_hz, sigma, img,
+                       flag=np.ones((cov.nrow, 1), bool))

@@ -17,9 +17,11 @@ from radioshear.methods import get_method
 from radioshear.methods import lensfit as lf
 from radioshear.methods.lensfit import Cells, LensFit, fit_field, reduce_visibilities
 from radioshear.methods.lensfit_kernels import predict_rows
-from radioshear.observation import Observation, Visibilities, instrument, simulate_source
+from radioshear.observation import Observation, Visibilities
 from radioshear.observation.predict import predict_exponential, shear_matrix
 from radioshear.population.priors import sample_tunbridge_modulus
+from radioshear.simulate import simulate_source
+from radioshear.telescope import instrument
 
 GAL = dict(flux_jy=1e-4, scale_arcsec=0.4, g1=0.2, g2=-0.1)
 
@@ -454,7 +456,7 @@ def test_measurement_set_input(tiny_cfg, tmp_path):
     ms = pytest.importorskip("radioshear.io.ms", reason="radioshear.io.ms (read_ms) missing")
     obs, row = simulate_source(3, 5, tiny_cfg, keep_visibilities=True)
     path = ms.write_ms(tmp_path / "src.ms", obs, telescope=tiny_cfg.telescope)
-    back = ms.read_ms(path, imaging=tiny_cfg.imaging)
+    back = ms.read_ms_observation(path, imaging=tiny_cfg.imaging)
     m = LensFit(pixel_window=tiny_cfg.imaging.pixel_scale_arcsec)  # the sky was pixels
     a, b = m.measure(obs), m.measure(back)
     assert b.flag == 0

@@ -14,7 +14,9 @@ from radioshear.imaging import PSFConvolver
 from radioshear.methods import available_methods, flag_names, get_method
 from radioshear.methods.registry import method_class
 from radioshear.metrics import linear_bias, shape_metrics
-from radioshear.observation import Observation, Visibilities, instrument, observe, predict_image
+from radioshear.observation import Observation, Visibilities, predict_image
+from radioshear.simulate import observe
+from radioshear.telescope import instrument
 
 #: Noise-free recovery tolerance per method, |ê - g| / |g|.  moments measures the dirty
 #: image with the dirty PSF, whose sidelobes HSM's Gaussian-PSF correction cannot remove:

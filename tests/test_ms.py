@@ -14,14 +14,22 @@ ct = pytest.importorskip("casacore.tables")
 
 from radioshear.config import ImagingConfig, SimulationConfig, TelescopeConfig  # noqa: E402
 from radioshear.constants import EARTH_ROTATION_RATE, SPEED_OF_LIGHT  # noqa: E402
-from radioshear.errors import MeasurementSetError  # noqa: E402
-from radioshear.imaging import imaging_weights  # noqa: E402
-from radioshear.imaging.gridder import PointingGridder  # noqa: E402
+from radioshear.errors import DataError, MeasurementSetError  # noqa: E402
+from radioshear.imaging import PointingGridder, image_visibilities, imaging_weights  # noqa: E402
 from radioshear.io import ms as msio  # noqa: E402
 from radioshear.io.fits import write_fits  # noqa: E402
-from radioshear.io.ms import read_ms, track_middle_mjd_s, write_ms  # noqa: E402
-from radioshear.observation import instrument, observe, simulate_source  # noqa: E402
-from radioshear.telescope import load_layout  # noqa: E402
+from radioshear.io.ms import (  # noqa: E402
+    MeasurementSetVisibilities,
+    read_ms,
+    read_ms_observation,
+    track_middle_mjd_s,
+    write_ms,
+)
+from radioshear.io.ms import epoch as ms_epoch  # noqa: E402
+from radioshear.io.ms import read as ms_read  # noqa: E402
+from radioshear.io.ms import write as ms_write  # noqa: E402
+from radioshear.simulate import observe, simulate_source  # noqa: E402
+from radioshear.telescope import instrument, load_layout  # noqa: E402
 
 N = 64
 TEL = TelescopeConfig(duration_h=1.0, integration_s=600.0)  # default track: HA -4 h .. -3 h
@@ -53,7 +61,7 @@ def _rel_max(a, b):
 # -- round trip -------------------------------------------------------------------------
 
 def test_round_trip(sim, ms_path):
-    back = read_ms(ms_path, imaging=CFG.imaging, source_id=sim.source_id)
+    back = read_ms_observation(ms_path, imaging=CFG.imaging, source_id=sim.source_id)
     v, w = sim.visibilities, back.visibilities
     np.testing.assert_array_equal(w.uvw_m, v.uvw_m)
     np.testing.assert_array_equal(w.freq_hz, v.freq_hz)
@@ -68,6 +76,16 @@ def test_round_trip(sim, ms_path):
     assert w.model is None
     assert back.source_id == sim.source_id
     assert back.ra_rad == pytest.approx(sim.ra_rad % (2 * np.pi), abs=1e-12)
+    # read_ms gives the visibilities only; imaging them is one call, the same image
+    raw = read_ms(ms_path)
+    assert isinstance(raw, MeasurementSetVisibilities) and raw.visibilities.weight is None
+    assert raw.visibilities.flag.shape == raw.visibilities.vis.shape
+    assert not raw.visibilities.flag.any() and raw.field_id == 0 and raw.ra_rad == back.ra_rad
+    imaged = image_visibilities(raw.visibilities, CFG.imaging)
+    np.testing.assert_array_equal(imaged.dirty, back.dirty)
+    np.testing.assert_array_equal(imaged.psf, back.psf)
+    assert imaged.noise_rms == back.noise_rms
+    np.testing.assert_array_equal(imaged.weights, back.visibilities.weight)
     assert back.dec_rad == pytest.approx(sim.dec_rad, abs=1e-12)
     assert back.pixel_scale_arcsec == sim.pixel_scale_arcsec
     assert back.true_image is None
@@ -127,7 +145,7 @@ def test_track_middle_is_the_simulated_hour_angle():
         assert epoch - 1e-3 <= mjd < epoch + 1.0
         t = Time(mjd, format="mjd", scale="utc")
         lst = t.sidereal_time("apparent", longitude=load_layout(TEL.layout).lon_deg * u.deg)
-        ra_app = msio._apparent_ra_rad(ra, dec, mjd)
+        ra_app = ms_epoch._apparent_ra_rad(ra, dec, mjd)
         assert abs(ra_app - ra) < 1e-3  # tens of arcsec at the 2000 epoch
         d = (lst.to_value(u.rad) - ra_app - ha_mid + np.pi) % (2 * np.pi) - np.pi
         assert abs(d) < 1e-8
@@ -160,7 +178,7 @@ def test_flags_are_honoured(sim, ms_copy):
         data = t.getcol("DATA")
         data[:nflag] = np.nan  # flagged garbage must not reach the image
         t.putcol("DATA", data)
-    back = read_ms(ms_copy, imaging=CFG.imaging)
+    back = read_ms_observation(ms_copy, imaging=CFG.imaging)
     v = sim.visibilities
     keep = slice(nflag, None)
     assert back.visibilities.nrow == v.nrow - nflag  # fully flagged rows are dropped
@@ -177,7 +195,7 @@ def test_flag_row_and_invalid_sigma_drop_the_row(ms_copy):
     with ct.table(str(ms_copy), readonly=False, ack=False) as t:
         t.putcell("FLAG_ROW", 3, True)
         t.putcell("SIGMA_SPECTRUM", 7, np.zeros((1, 1), np.float32))  # invalid σ: flagged
-    back = read_ms(ms_copy, imaging=CFG.imaging)
+    back = read_ms(ms_copy)
     assert back.visibilities.nrow == instrument(TEL).sigma_rows().size - 2
 
 
@@ -186,19 +204,19 @@ def test_stokes_i_from_linear_feeds():
     flag = np.zeros(data.shape, bool)
     flag[..., 3] = True
     sigma = np.full(data.shape, 2.0)
-    vis, f, s = msio._stokes_i(data, flag, sigma, [9, 10, 11, 12], "x.ms")
+    vis, f, s = ms_read._stokes_i(data, flag, sigma, [9, 10, 11, 12], "x.ms")
     assert vis[0, 0] == pytest.approx(0.5 * (1 + 2j + 5))
     assert f[0, 0]  # flagged when either correlation is
     assert s[0, 0] == pytest.approx(np.sqrt(2.0))
     with pytest.raises(MeasurementSetError, match="Stokes I"):
-        msio._stokes_i(data[..., :2], flag[..., :2], sigma[..., :2], [9, 10], "x.ms")
+        ms_read._stokes_i(data[..., :2], flag[..., :2], sigma[..., :2], [9, 10], "x.ms")
 
 
 # -- errors -----------------------------------------------------------------------------
 
 def test_missing_path(tmp_path):
     with pytest.raises(MeasurementSetError, match="no such Measurement Set") as err:
-        read_ms(tmp_path / "nothere.ms", imaging=CFG.imaging)
+        read_ms(tmp_path / "nothere.ms")
     assert "nothere.ms" in str(err.value)
 
 
@@ -207,15 +225,15 @@ def test_not_an_ms(tmp_path):
     d.mkdir()
     (d / "notes.txt").write_text("hello")
     with pytest.raises(MeasurementSetError, match="not a Measurement Set"):
-        read_ms(d, imaging=CFG.imaging)
+        read_ms(d)
     with pytest.raises(MeasurementSetError, match="not a Measurement Set"):
-        read_ms(d / "notes.txt", imaging=CFG.imaging)
+        read_ms(d / "notes.txt")
 
 
 def test_missing_subtable(ms_copy):
     shutil.rmtree(ms_copy / "SPECTRAL_WINDOW")
     with pytest.raises(MeasurementSetError, match="SPECTRAL_WINDOW") as err:
-        read_ms(ms_copy, imaging=CFG.imaging)
+        read_ms(ms_copy)
     assert str(ms_copy) in str(err.value)
 
 
@@ -223,9 +241,9 @@ def test_missing_column(ms_copy):
     with ct.table(str(ms_copy), readonly=False, ack=False) as t:
         t.removecols("DATA")
     with pytest.raises(MeasurementSetError, match="lacks column.*DATA"):
-        read_ms(ms_copy, imaging=CFG.imaging)
+        read_ms(ms_copy)
     with pytest.raises(MeasurementSetError, match="CORRECTED_DATA"):
-        read_ms(ms_copy, imaging=CFG.imaging, data_column="CORRECTED_DATA")
+        read_ms(ms_copy, data_column="CORRECTED_DATA")
 
 
 @pytest.mark.parametrize("what", ["table.f0", "table.dat"])
@@ -233,18 +251,18 @@ def test_truncated(ms_copy, what):
     f = ms_copy / what
     os.truncate(f, f.stat().st_size // 2)
     with pytest.raises(MeasurementSetError, match="copy.ms"):
-        read_ms(ms_copy, imaging=CFG.imaging)
+        read_ms(ms_copy)
 
 
 def test_zero_rows(tmp_path):
-    ct.default_ms(str(tmp_path / "empty.ms"), msio._main_tabdesc(1, 1)).close()
+    ct.default_ms(str(tmp_path / "empty.ms"), ms_write._main_tabdesc(1, 1)).close()
     with pytest.raises(MeasurementSetError, match="no rows"):
-        read_ms(tmp_path / "empty.ms", imaging=CFG.imaging)
+        read_ms(tmp_path / "empty.ms")
 
 
 def test_unknown_field(ms_path):
     with pytest.raises(MeasurementSetError, match="FIELD_ID == 3"):
-        read_ms(ms_path, imaging=CFG.imaging, field_id=3)
+        read_ms(ms_path, field_id=3)
 
 
 def test_existing_path_without_overwrite(sim, ms_path, tmp_path):
@@ -268,7 +286,7 @@ def test_overwrite_refuses_a_plain_directory(sim, tmp_path):
 
 def test_overwrite(sim, ms_copy):
     write_ms(ms_copy, sim, telescope=TEL, overwrite=True)
-    assert read_ms(ms_copy, imaging=CFG.imaging).visibilities.nrow == sim.visibilities.nrow
+    assert read_ms(ms_copy).visibilities.nrow == sim.visibilities.nrow
     assert [p.name for p in ms_copy.parent.iterdir()] == ["copy.ms"]
 
 
@@ -276,16 +294,16 @@ def test_failed_write_leaves_nothing(sim, tmp_path, monkeypatch):
     def boom(*args, **kwargs):
         raise RuntimeError("simulated casacore failure")
 
-    monkeypatch.setattr(msio, "_put_subtables", boom)
+    monkeypatch.setattr(ms_write, "_put_subtables", boom)
     with pytest.raises(MeasurementSetError, match="simulated casacore failure"):
         write_ms(tmp_path / "bad.ms", sim, telescope=TEL)
     assert list(tmp_path.iterdir()) == []
 
 
 def test_bad_input(sim, tmp_path):
-    with pytest.raises(ValueError, match="no visibilities"):
+    with pytest.raises(DataError, match="no visibilities"):
         write_ms(tmp_path / "a.ms", dataclasses.replace(sim, visibilities=None), telescope=TEL)
-    with pytest.raises(ValueError, match="channel"):
+    with pytest.raises(DataError, match="channel"):
         write_ms(tmp_path / "a.ms", sim, telescope=dataclasses.replace(TEL, n_channels=2))
     with pytest.raises(MeasurementSetError, match="does not exist"):
         write_ms(tmp_path / "no" / "a.ms", sim, telescope=TEL)
@@ -344,7 +362,7 @@ def _wsclean_briggs_weights(uvw_m, freq_hz, natural, *, width, pixel_scale_rad, 
 def test_wsclean_natural_matches_pixel_by_pixel(point_ms, tmp_path):
     path, _ = point_ms
     img = dataclasses.replace(CFG.imaging, weighting="natural")
-    ours = read_ms(path, imaging=img)
+    ours = read_ms_observation(path, imaging=img)
     dirty, psf, _ = _wsclean(path, tmp_path / "nat", "-weight", "natural")
     peak = ours.dirty.max()
     expected = (N // 2 + OFFSET[0], N // 2 + OFFSET[1])
@@ -364,7 +382,7 @@ def test_wsclean_briggs(point_ms, tmp_path):
     per cent of the peak."""
     path, _ = point_ms
     img = CFG.imaging  # briggs -0.5
-    ours = read_ms(path, imaging=img)
+    ours = read_ms_observation(path, imaging=img)
     dirty, psf, header = _wsclean(path, tmp_path / "briggs", "-weight", "briggs",
                                   str(img.robust), "-padding", "1")
     v = ours.visibilities

@@ -4,8 +4,14 @@ import numpy as np
 import pytest
 
 from radioshear.constants import ARCSEC_TO_RAD
-from radioshear.imaging import NoiseTiler, imaging_weights, noise_rms, psf_image, tile_correlation
-from radioshear.imaging.gridder import PointingGridder
+from radioshear.imaging import (
+    NoiseTiler,
+    PointingGridder,
+    imaging_weights,
+    noise_rms,
+    psf_image,
+    tile_correlation,
+)
 from radioshear.observation import draw_noise
 
 PIX = 0.143 * ARCSEC_TO_RAD

@@ -15,8 +15,8 @@ from scipy.special import ndtr, ndtri
 from radioshear.config import PopulationConfig
 from radioshear.constants import EXPONENTIAL_HLR_PER_SCALE, UJY_TO_JY
 from radioshear.conventions import chi_to_g, g_to_chi
-from radioshear.observation import source_seed, source_streams
 from radioshear.population import CATALOGUE_COLUMNS, Galaxy, draw_galaxy, priors, render_galaxy
+from radioshear.simulate import source_seed, source_streams
 
 KS_P = 0.01  # accept a correct sampler at this significance (fixed seeds: deterministic)
 

@@ -10,16 +10,11 @@ from radioshear.conventions import chi_to_g
 from radioshear.errors import ConfigError, DatasetError
 from radioshear.methods import get_method
 from radioshear.pipeline import shear as pshear
+from radioshear.pipeline.fields import ROW_COLUMNS, measure_field
 from radioshear.pipeline.shear import run_shear
 from radioshear.population import Galaxy, galsim_profile, render_galaxy
 from radioshear.shear import estimators as est
-from radioshear.shear.fields import (
-    ROW_COLUMNS,
-    FieldImager,
-    field_streams,
-    ring_members,
-    simulate_field,
-)
+from radioshear.simulate import FieldPointing, field_streams, ring_members
 
 BOOT = 200
 
@@ -91,27 +86,31 @@ def test_rotated_pairs_and_rings_cancel_intrinsic_shape():
 # --- the field image path is the simulator's -------------------------------------------
 
 def test_field_imager_matches_simulator(tiny_cfg):
-    from radioshear.imaging import PSFConvolver
-    from radioshear.observation import draw_noise, instrument, observe
+    from radioshear.imaging import PSFOperator
+    from radioshear.observation import draw_noise
+    from radioshear.simulate import observe
+    from radioshear.telescope import instrument
 
     dec = np.deg2rad(-35.0)
     model = render_galaxy(_gal(0.2, -0.1), image_size=64, pixel_scale_arcsec=0.143,
                           shear=(0.03, 0.05))
     ref, snr_ref = observe(model, dec_rad=dec, tel=tiny_cfg.telescope, img=tiny_cfg.imaging,
                            noise_rng=np.random.default_rng(4), path="visibility")
-    fi = FieldImager(tiny_cfg, dec, n_tiles=3)
-    dirty, snr = fi.model_dirty_and_snr(model)
+    fi = FieldPointing(tiny_cfg, dec, n_tiles=3)
+    dirty, snr = fi.imager.operator.A_and_snr(model)
     assert snr == pytest.approx(snr_ref, rel=1e-7)
     np.testing.assert_allclose(fi.psf, ref.psf, atol=1e-12)
     assert fi.noise_rms == pytest.approx(ref.noise_rms, rel=1e-12)
-    np.testing.assert_allclose(dirty, PSFConvolver(fi.psf)(model), atol=1e-15)
+    np.testing.assert_allclose(dirty, PSFOperator(fi.psf)(model), atol=1e-15)
+    np.testing.assert_array_equal(dirty, PSFOperator(fi.psf).A(model))  # one operator
+    assert fi.imager.operator.snr(model) == pytest.approx(snr, rel=1e-12)  # lag sum
     tile = fi.next_noise(np.random.default_rng(0))
     assert tile.shape == (64, 64) and 0.5 < tile.std() / fi.noise_rms < 2.0
     # visibility methods: the same image as the simulator's visibility path, same noise
-    fv = FieldImager(tiny_cfg, dec, visibilities=True)
+    fv = FieldPointing(tiny_cfg, dec, visibilities=True)
     noise = draw_noise(np.random.default_rng(4), instrument(tiny_cfg.telescope).sigma_rows(),
                        1)
-    obs, _ = fv.observe(model, noise)
+    obs, _ = fv.observe_galaxy(model, noise)
     assert np.abs(obs.dirty - ref.dirty).max() < 1e-7 * ref.dirty.max()
     assert obs.visibilities.snr() == pytest.approx(snr_ref, rel=1e-7)
 
@@ -122,8 +121,8 @@ def test_field_streams_and_protocols(tiny_cfg):
     assert field_streams(5, 4)["shear"].random() != field_streams(5, 3)["shear"].random()
     m = get_method("moments")
     kw = dict(seed=5, cfg=tiny_cfg, method=m, per_field=4, shear_max=0.1)
-    pairs = simulate_field(2, protocol="pairs", **kw)
-    paired = simulate_field(2, protocol="paired-noise", **kw)
+    pairs = measure_field(2, protocol="pairs", **kw)
+    paired = measure_field(2, protocol="paired-noise", **kw)
     assert set(pairs) == set(ROW_COLUMNS) and len(pairs["e1"]) == 4
     assert len(paired["e1"]) == 8
     # the +γ images of the paired-noise protocol are the pairs protocol's, bit for bit
@@ -133,8 +132,8 @@ def test_field_streams_and_protocols(tiny_cfg):
     # pair members: same galaxy rotated by 90°; one shear per field
     np.testing.assert_allclose(pairs["g1_int"][0::2], -pairs["g1_int"][1::2], atol=1e-15)
     assert np.unique(pairs["gamma1"]).size == 1 and abs(pairs["gamma1"][0]) <= 0.1
-    with pytest.raises(ConfigError, match="--per-field"):
-        simulate_field(0, protocol="pairs", seed=1, cfg=tiny_cfg, method=m, per_field=3)
+    with pytest.raises(ConfigError, match="per_field"):
+        measure_field(0, protocol="pairs", seed=1, cfg=tiny_cfg, method=m, per_field=3)
 
 
 # --- estimators on synthetic catalogues ------------------------------------------------
@@ -387,8 +386,8 @@ def test_visibility_methods_get_visibilities_with_shared_noise(tiny_cfg):
             assert v.snr() == pytest.approx(obs.catalogue["snr"], rel=1e-7)
             return ShapeResult(e1=0.0, e2=0.0)
 
-    rows = simulate_field(0, seed=3, cfg=tiny_cfg, method=VisProbe(), per_field=2,
-                          protocol="paired-noise")
+    rows = measure_field(0, seed=3, cfg=tiny_cfg, method=VisProbe(), per_field=2,
+                         protocol="paired-noise")
     assert len(seen) == 4 and np.all(rows["flag"] == 0)
     by = {(u, j, s): n for u, j, s, n in seen}
     np.testing.assert_allclose(by[(0, 0, 1)], by[(0, 0, -1)], rtol=0, atol=1e-15)  # ±γ

@@ -14,12 +14,12 @@ import pytest
 from radioshear import constants as K
 from radioshear.config import TelescopeConfig
 from radioshear.errors import ConfigError, LayoutError
-from radioshear.observation import instrument
 from radioshear.telescope import (
     LAYOUTS,
     baseline_sigma_jy,
     compute_uvw,
     hour_angles,
+    instrument,
     load_layout,
     sefd_jy,
 )

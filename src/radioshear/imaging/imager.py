@@ -74,23 +74,22 @@ class PointingImager:
         self.freq_hz = np.asarray(freq_hz, float)
         self.n = n = cfg.image_size
         shape = (self.uvw_m.shape[0], len(self.freq_hz))
-        self.flag = flag
+        self.flag, self.sigma = flag, sigma
         if flag is None:
             self.weights = imaging_weights(self.uvw_m, self.freq_hz, sigma,
                                            weighting=cfg.weighting, robust=cfg.robust, n=n,
                                            pixel_scale_rad=cfg.pixel_scale_rad)
-            self.noise_rms = noise_rms(self.weights, sigma)
         else:
             s_full = per_visibility(sigma, shape)
             with np.errstate(divide="ignore", invalid="ignore"):  # σ = inf where flagged
                 w = imaging_weights(self.uvw_m, self.freq_hz, s_full, weighting=cfg.weighting,
                                     robust=cfg.robust, n=n, pixel_scale_rad=cfg.pixel_scale_rad)
             self.weights = np.where(flag | ~np.isfinite(w), 0.0, w)
-            self.noise_rms = noise_rms(self.weights, np.where(flag, 0.0, s_full))
-        self.sigma = sigma
         self.wsum = float(self.weights.sum())
-        if self.wsum <= 0:
+        if not self.wsum > 0:
             raise DataError("every visibility has imaging weight 0 (all flagged?)")
+        self.noise_rms = noise_rms(self.weights, sigma if flag is None
+                                   else np.where(flag, 0.0, s_full))
         self.gridder = None
         self.lag_natural = None
         if cfg.wgridding:  # slow, exact w-term path through ducc0.wgridder

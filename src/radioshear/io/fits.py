@@ -21,16 +21,15 @@ carry its frequency).  Data are float64 (BITPIX -64).
 from __future__ import annotations
 
 import math
-import os
-import uuid
 from pathlib import Path
 
 import numpy as np
 from astropy.io import fits
 from astropy.wcs import WCS
 
-from ..errors import DatasetError
+from ..errors import DataError, DatasetError, OutputError
 from ..observation.record import Observation
+from .atomic import atomic_path
 
 __all__ = ["write_fits", "image_wcs", "SUFFIXES"]
 
@@ -114,17 +113,17 @@ def write_fits(prefix, obs: Observation, *, overwrite: bool = False) -> list[Pat
     DatasetError
         A file exists and ``overwrite`` is False, the parent directory is missing, or a file
         cannot be written.
-    ValueError
+    DataError
         The images have inconsistent shapes.
     """
     prefix = Path(prefix)
     n = obs.image_size
     if obs.dirty.shape != (n, n) or obs.psf.shape != (2 * n, 2 * n):
-        raise ValueError(f"cannot write {prefix}-*.fits: dirty {obs.dirty.shape} and psf "
-                         f"{obs.psf.shape} must be (N, N) and (2N, 2N)")
+        raise DataError(f"cannot write {prefix}-*.fits: dirty {obs.dirty.shape} and psf "
+                        f"{obs.psf.shape} must be (N, N) and (2N, 2N)")
     if obs.true_image is not None and obs.true_image.shape != (n, n):
-        raise ValueError(f"cannot write {prefix}-true.fits: true_image {obs.true_image.shape} "
-                         f"must be ({n}, {n})")
+        raise DataError(f"cannot write {prefix}-true.fits: true_image {obs.true_image.shape} "
+                        f"must be ({n}, {n})")
     images = []
     if obs.true_image is not None:
         images.append((SUFFIXES[0], obs.true_image, "JY/PIXEL", "sky model"))
@@ -141,13 +140,9 @@ def write_fits(prefix, obs: Observation, *, overwrite: bool = False) -> list[Pat
     for path, (_, data, bunit, what) in zip(paths, images, strict=True):
         hdu = fits.PrimaryHDU(data=np.ascontiguousarray(data, dtype=np.float64),
                               header=_header(obs, n, bunit, what))
-        tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex[:8]}"
         try:
-            hdu.writeto(tmp)
-            os.replace(tmp, path)
-        except OSError as exc:
+            with atomic_path(path) as tmp:
+                hdu.writeto(tmp)
+        except OutputError as exc:
             raise DatasetError(f"{path}: cannot be written ({exc})") from None
-        finally:
-            if tmp.exists():
-                tmp.unlink()
     return paths

@@ -1,7 +1,7 @@
 r"""Shear estimators and the linear shear bias ``γ_meas = (1 + M) γ_true + C``.
 
-Input is the per-image table of :func:`radioshear.shear.fields.simulate_field` (columns
-:data:`~radioshear.shear.fields.ROW_COLUMNS`).  Everything here is a deterministic function
+Input is the per-image table of :func:`radioshear.pipeline.fields.measure_field` (columns
+:data:`~radioshear.pipeline.fields.ROW_COLUMNS`).  Everything here is a deterministic function
 of that table and of an integer seed for the bootstraps.
 
 Units and drops
@@ -151,7 +151,7 @@ class UnitTable:
 
 
 def unit_table(rows: dict, *, ring: int, protocol: str) -> UnitTable:
-    from .fields import signs_of
+    from ..simulate.fields import signs_of
 
     return UnitTable(rows, ring=ring, n_signs=len(signs_of(protocol)))
 
