@@ -150,7 +150,7 @@ def stage_bias(data, n, seed) -> dict:
     from radioshear.io.dataset import Dataset
     from radioshear.methods.lensfit import LensFit
     from radioshear.metrics import linear_bias
-    from radioshear.observation import simulate_source
+    from radioshear.simulate import simulate_source
 
     base = Dataset(data).config
     m = LensFit()
@@ -185,7 +185,7 @@ def stage_bias(data, n, seed) -> dict:
 def stage_expo(data, n, seed):
     from radioshear.io.dataset import Dataset
     from radioshear.methods.lensfit import LensFit
-    from radioshear.observation import simulate_source
+    from radioshear.simulate import simulate_source
 
     base = Dataset(data).config
     cfg = dataclasses.replace(base, population=dataclasses.replace(

@@ -25,10 +25,10 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import numpy as np  # noqa: E402
 
 from radioshear.config import SimulationConfig  # noqa: E402
-from radioshear.imaging import NoiseTiler, PSFConvolver, psf_image, tile_correlation  # noqa: E402
-from radioshear.imaging.weighting import imaging_weights  # noqa: E402
-from radioshear.observation import instrument, simulate_source  # noqa: E402
+from radioshear.imaging import PointingImager, psf_image, tile_correlation  # noqa: E402
 from radioshear.population import draw_galaxy, render_galaxy  # noqa: E402
+from radioshear.simulate import simulate_source  # noqa: E402
+from radioshear.telescope import instrument  # noqa: E402
 
 
 def _median_time(fn, n):
@@ -58,15 +58,12 @@ def bench_shared_psf(cfg, n_gal, gap):
     inst = instrument(cfg.telescope)
     cov = inst.coverage(np.deg2rad(-30.0))
     sigma = inst.sigma_rows()
-    w = imaging_weights(cov.uvw_m, inst.freq_hz, sigma, weighting=img.weighting,
-                        robust=img.robust, n=img.image_size, pixel_scale_rad=img.pixel_scale_rad)
-    t = time.perf_counter()
-    psf2 = psf_image(cov.uvw_m, inst.freq_hz, w, npix=2 * img.image_size,
-                     pixel_scale_rad=img.pixel_scale_rad, epsilon=img.epsilon)
-    conv = PSFConvolver(psf2)
+    t = time.perf_counter()  # the one imaging step: weights, 2N PSF, lag PSF, noise RMS
+    imager = PointingImager(cov.uvw_m, inst.freq_hz, sigma, img)
+    conv = imager.operator
     t_psf = time.perf_counter() - t
-    tiler = NoiseTiler(cov.uvw_m, inst.freq_hz, w, sigma, tile=img.image_size,
-                       pixel_scale_rad=img.pixel_scale_rad, big=3072, gap=gap)
+    w = imager.weights
+    tiler = imager.noise_tiler(big=3072, gap=gap)
     rng = np.random.default_rng(0)
     t = time.perf_counter()
     tiles = tiler.tiles(rng, tiler.tiles_per_image * 2)
@@ -115,7 +112,7 @@ def bench_bytes(cfg, n):
 def bench_noise(cfg):
     out = {}
     for dec in (-60.0, -30.0, 0.0):
-        from radioshear.observation import observe
+        from radioshear.simulate import observe
 
         obs, _ = observe(np.zeros((128, 128)), dec_rad=np.deg2rad(dec), tel=cfg.telescope,
                          img=cfg.imaging, noise_rng=np.random.default_rng(1))

@@ -297,18 +297,7 @@ def write_ms(path, obs: Observation, *, telescope: TelescopeConfig,
         except RuntimeError as exc:  # casacore reports its errors as RuntimeError
             raise MeasurementSetError(f"{path}: casacore could not write the Measurement Set "
                                       f"({exc})") from None
-        try:
-            if path.exists() or path.is_symlink():
-                os.replace(path, old)
-            try:
-                os.replace(tmp, path)
-            except OSError:
-                if old.exists():  # put the previous MS back
-                    os.replace(old, path)
-                raise
-        except OSError as exc:
-            raise MeasurementSetError(f"{path}: cannot move the new Measurement Set into "
-                                      f"place ({exc})") from None
+        _move_into_place(tmp, old, path)
     finally:
         for leftover in (tmp, old):
             if leftover.is_dir() and not leftover.is_symlink():
@@ -316,4 +305,22 @@ def write_ms(path, obs: Observation, *, telescope: TelescopeConfig,
             elif leftover.exists() or leftover.is_symlink():
                 leftover.unlink()
     return path
+
+
+def _move_into_place(tmp: Path, old: Path, path: Path) -> None:
+    """Swap the finished MS directory ``tmp`` onto ``path`` (a previous one goes to ``old``
+    first and comes back if the move fails).  :func:`radioshear.io.atomic.atomic_path`
+    renames a file or an empty target only; a Measurement Set replaces a directory."""
+    try:
+        if path.exists() or path.is_symlink():
+            os.replace(path, old)
+        try:
+            os.replace(tmp, path)
+        except OSError:
+            if old.exists():  # put the previous MS back
+                os.replace(old, path)
+            raise
+    except OSError as exc:
+        raise MeasurementSetError(f"{path}: cannot move the new Measurement Set into "
+                                  f"place ({exc})") from None
 
