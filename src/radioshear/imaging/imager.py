@@ -137,7 +137,9 @@ class PointingImager:
         """A :class:`~radioshear.imaging.NoiseTiler` of N×N noise tiles for this coverage."""
         from .fastpath import NoiseTiler
 
-        return NoiseTiler(self.uvw_m, self.freq_hz, self.weights, self.sigma, tile=self.n,
+        sigma = self.sigma if self.flag is None else \
+            np.where(self.flag, 0.0, per_visibility(self.sigma, self.weights.shape))
+        return NoiseTiler(self.uvw_m, self.freq_hz, self.weights, sigma, tile=self.n,
                           pixel_scale_rad=self.cfg.pixel_scale_rad, big=big, gap=gap,
                           nthreads=self.nthreads)
 
