@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..config import TelescopeConfig
 from ..constants import DEG_TO_RAD
 from .layout import load_layout
 from .radiometer import baseline_sigma_jy, sefd_jy
 from .uvcoverage import UVCoverage, baseline_xyz, hour_angles, project_baselines
+
+if TYPE_CHECKING:  # config validates layout names against telescope: no import cycle
+    from ..config import TelescopeConfig
 
 __all__ = ["Instrument", "instrument"]
 
