@@ -10,16 +10,35 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
+from radioshear.config import PopulationConfig
 from radioshear.constants import ARCSEC_TO_RAD, SPEED_OF_LIGHT, UJY_TO_JY
 from radioshear.conventions import chi_to_g
 from radioshear.errors import ConfigError, Flag
 from radioshear.methods import get_method
-from radioshear.methods import lensfit as lf
-from radioshear.methods.lensfit import Cells, LensFit, fit_field, reduce_visibilities
-from radioshear.methods.lensfit_kernels import predict_rows
+from radioshear.methods.lensfit import (
+    DEFAULT_PARAMS,
+    Cells,
+    EllipticityPrior,
+    LensFit,
+    LensfitParams,
+    SizePrior,
+    fit_field,
+    fit_ml,
+    initial_guess,
+    log_evidence,
+    log_flux_marginal,
+    log_likelihood_g,
+    logsumexp,
+    node_statistics,
+    normal_equations,
+    posterior,
+    radec_to_lm,
+    reduce_visibilities,
+)
+from radioshear.methods.lensfit.kernels import predict_rows
 from radioshear.observation import Observation, Visibilities, instrument, simulate_source
 from radioshear.observation.predict import predict_exponential, shear_matrix
-from radioshear.population.priors import sample_tunbridge_modulus
+from radioshear.population import priors as pop_priors
 
 GAL = dict(flux_jy=1e-4, scale_arcsec=0.4, g1=0.2, g2=-0.1)
 
@@ -87,7 +106,7 @@ def test_cell_model_and_predict_rows_match_predict_exponential(cov):
         # the LM kernel on raw samples: χ² = Σ |d - m|²/σ² with m = predict_exponential
         vis = _vis(cov, ref, noise=1.0, seed=1)
         p = _params(**gal, x=off[0], y=off[1])
-        chi2 = lf._chi2_normal(_raw_cells(vis), p)[0]
+        chi2 = normal_equations(_raw_cells(vis), p)[0]
         brute = np.sum(np.abs(vis.vis - ref) ** 2 / vis.sigma[:, None] ** 2)
         assert chi2 == pytest.approx(brute, rel=1e-9)
 
@@ -104,11 +123,11 @@ def test_lm_gradient_is_the_gradient_of_chi2(cov):
     vis = _vis(cov, predict_exponential(c.uvw_m, inst.freq_hz, **GAL), noise=1.0)
     cells = reduce_visibilities(vis, du=1.44e4)
     p = _params(1.1e-4, 0.45, 0.25, -0.05, 0.02, -0.01)
-    _, _, jtr = lf._chi2_normal(cells, p)
+    _, _, jtr = normal_equations(cells, p)
     for k, h in enumerate((1e-9, 1e-5, 1e-6, 1e-6, 1e-10, 1e-10)):
         d = np.zeros(6)
         d[k] = h
-        num = -(lf._chi2_normal(cells, p + d)[0] - lf._chi2_normal(cells, p - d)[0]) / (4 * h)
+        num = -(normal_equations(cells, p + d)[0] - normal_equations(cells, p - d)[0]) / (4 * h)
         assert num == pytest.approx(jtr[k], rel=1e-5, abs=1e-6 * np.abs(jtr).max())
 
 
@@ -121,7 +140,7 @@ def test_reduced_cells_reproduce_the_exact_cell_means(cov):
         gal = dict(GAL, scale_arcsec=alpha)
         vis = _vis(cov, predict_exponential(c.uvw_m, inst.freq_hz, **gal))
         cells = reduce_visibilities(vis, du=1.44e4)
-        chi2 = lf._chi2_normal(cells, _params(**gal))[0]
+        chi2 = normal_equations(cells, _params(**gal))[0]
         assert chi2 < 1e-4, (alpha, chi2)
         assert cells.n_used == vis.vis.size and cells.n_cells < vis.vis.size / 20
 
@@ -137,8 +156,8 @@ def test_reduced_likelihood_peaks_where_the_full_one_does(cov):
         vis = _vis(cov, predict_exponential(c.uvw_m, inst.freq_hz, **gal), noise=1.0,
                    seed=seed)
         raw = _raw_cells(vis)
-        full = lf._fit_ml(raw, lf._initial_guess(raw))
-        red = lf._fit_ml(m.reduce(vis), full.params)
+        full = fit_ml(raw, initial_guess(raw))
+        red = fit_ml(m.reduce(vis), full.params)
         err = np.sqrt(np.diag(full.cov))
         d = np.abs(red.params - full.params) / err
         diffs.append(d)
@@ -152,7 +171,7 @@ def test_phase_rotation_moves_an_offset_source_to_the_centre(cov):
     vis = _vis(cov, predict_exponential(c.uvw_m, inst.freq_hz, offset_arcsec=off, **GAL))
     cells = reduce_visibilities(vis, du=1.44e4, l0=-off[0] * ARCSEC_TO_RAD,
                                 m0=off[1] * ARCSEC_TO_RAD)
-    chi2 = lf._chi2_normal(cells, _params(**GAL))[0]
+    chi2 = normal_equations(cells, _params(**GAL))[0]
     assert chi2 < 1e-3
 
 
@@ -162,7 +181,7 @@ def _fitted(cov, gal=GAL, seed=3, **opts):
     m = LensFit(pixel_window=None, **opts)
     vis = _vis(cov, predict_exponential(c.uvw_m, inst.freq_hz, **gal), noise=1.0, seed=seed)
     cells = m.reduce(vis)
-    return m, cells, lf._fit_ml(cells, lf._initial_guess(cells))
+    return m, cells, fit_ml(cells, initial_guess(cells))
 
 
 @pytest.mark.parametrize("flux_prior", ["flat", "population"])
@@ -171,10 +190,10 @@ def test_flux_marginal_against_quadrature(cov, flux_prior):
     pop = m.population
     for la_shift, g in ((0.0, (0.2, -0.1)), (0.1, (0.1, 0.0)), (-0.2, (0.3, -0.2))):
         la = np.array([[fit.params[1] + la_shift]])
-        s = lf._node_sums(cells, cells.rotated(*fit.params[4:6]).real, np.array([g[0]]),
+        s = node_statistics(cells, cells.rotated(*fit.params[4:6]).real, np.array([g[0]]),
                           np.array([g[1]]), (2 * np.pi * np.exp(la)) ** 2)
         b, c = s[0], s[1]
-        got = lf._log_flux_marginal(b, c, la, m.size, flux_prior, pop)[0, 0] - \
+        got = log_flux_marginal(b, c, la, m.size, flux_prior, pop)[0, 0] - \
             m.size.logpdf(la)[0, 0]
         mu, sd = b[0, 0] / c[0, 0], 1 / math.sqrt(c[0, 0])
         ref_max = 0.5 * b[0, 0] * mu  # the integrand's log maximum
@@ -198,12 +217,12 @@ def test_alpha_marginal_against_a_fine_grid(cov):
     m, cells, fit = _fitted(cov)
     g1 = fit.params[2] + np.array([0.0, 0.05, -0.08])
     g2 = fit.params[3] + np.array([0.0, -0.04, 0.03])
-    got = lf.log_likelihood_g(cells, fit, g1, g2, m.priors)
+    got = log_likelihood_g(cells, fit, g1, g2, m.priors)
     la = np.linspace(m.size.lo, m.size.hi, 4001)
     ref = []
     for i in range(3):
-        lz = lf.log_evidence(cells, fit, g1[i:i + 1], g2[i:i + 1], la[None, :], m.priors)[0]
-        ref.append(lf._logsumexp(lz + math.log(la[1] - la[0]), axis=0))
+        lz = log_evidence(cells, fit, g1[i:i + 1], g2[i:i + 1], la[None, :], m.priors)[0]
+        ref.append(logsumexp(lz + math.log(la[1] - la[0]), axis=0))
     err = got - np.array(ref)
     # 7 trapezoid nodes over ±4.5 σ: ~1e-3 in ln L̄, the same at every g (the nodes follow
     # the conditional mean and width): its slope across 1 σ in g is ~1e-4, a 1e-4 σ shift
@@ -213,11 +232,11 @@ def test_alpha_marginal_against_a_fine_grid(cov):
 
 def test_posterior_mean_against_a_brute_force_grid(cov):
     m, cells, fit = _fitted(cov, gal=dict(GAL, g1=0.06, g2=-0.03))  # near the prior's cusp
-    post = lf._posterior(cells, fit, m.priors)
+    post = posterior(cells, fit, m.priors)
     s = math.sqrt(fit.cov[2, 2])
     axis = np.linspace(-6 * s, 6 * s, 121)
     g1, g2 = np.meshgrid(fit.params[2] + axis, fit.params[3] + axis, indexing="ij")
-    lbar = lf.log_likelihood_g(cells, fit, g1.ravel(), g2.ravel(), m.priors)
+    lbar = log_likelihood_g(cells, fit, g1.ravel(), g2.ravel(), m.priors)
     w = np.exp(lbar - lbar.max()) * m.eprior.density(g1.ravel(), g2.ravel())
     mean = np.array([np.sum(w * g1.ravel()), np.sum(w * g2.ravel())]) / w.sum()
     var = np.sum(w * (g1.ravel() - mean[0]) ** 2) / w.sum()
@@ -234,34 +253,49 @@ def test_pruned_cells_give_the_same_posterior(cov):
     gal = dict(GAL, scale_arcsec=0.12)
     vis = _vis(cov, predict_exponential(c.uvw_m, inst.freq_hz, **gal), noise=1.0, seed=4)
     cells = m.reduce(vis, pixel_rad=0.143 * ARCSEC_TO_RAD)
-    fit = lf._fit_ml(cells, lf._initial_guess(cells))
+    fit = fit_ml(cells, initial_guess(cells))
     sd = math.sqrt(fit.cov[1, 1])
-    pruned = cells.pruned(fit.params, fit.params[1] - lf.ALPHA_SPAN_SIGMA * sd,
-                          lf.PRUNE_CHI2_BUDGET)
+    pruned = cells.pruned(fit.params, fit.params[1] - DEFAULT_PARAMS.alpha_span_sigma * sd,
+                          DEFAULT_PARAMS.prune_chi2_budget)
     assert pruned.au.size < cells.au.size
-    a, b = lf._posterior(cells, fit, m.priors), lf._posterior(pruned, fit, m.priors)
+    a, b = posterior(cells, fit, m.priors), posterior(pruned, fit, m.priors)
     np.testing.assert_allclose(b.mean, a.mean, atol=0.01 * math.sqrt(a.cov[0, 0]))
 
 
+def _tunbridge_moment(pop, k):
+    """``∫ |g|^k p(e) de`` over the population's modulus prior (g = g(χ) for distortions)."""
+    def integrand(e):
+        g = chi_to_g(e, 0.0)[0] if pop.ellipticity_is_distortion else e
+        return g**k * pop_priors.tunbridge_pdf(e, pop.ellipticity_b, pop.ellipticity_c)
+
+    return quad(integrand, 0, pop.ellipticity_max, limit=200)[0]
+
+
 def test_priors_are_the_population_priors():
-    pop = lf.PopulationConfig()
-    prior = lf.EllipticityPrior("population", pop)
-    rng = np.random.default_rng(5)
-    mod = sample_tunbridge_modulus(rng, pop.ellipticity_b, pop.ellipticity_c,
-                                   pop.ellipticity_max, size=200_000)
-    g = chi_to_g(mod, 0.0)[0]
-    r = np.linspace(0, prior.g_max, 2001)
-    pdf = prior.density(r, 0 * r) * r
-    cdf = np.cumsum(pdf)
-    cdf /= cdf[-1]
-    emp = np.searchsorted(np.sort(g), r) / g.size
-    assert np.max(np.abs(cdf - emp)) < 0.006
-    assert prior.rms == pytest.approx(np.sqrt(0.5 * np.mean(g * g)), rel=0.01)
+    """lensfit evaluates the population's own densities (population.priors), not a copy:
+    the same numbers, bit for bit; the size prior is normalised on its support."""
+    for distortion in (True, False):
+        pop = PopulationConfig(ellipticity_is_distortion=distortion)
+        prior = EllipticityPrior("population", pop)
+        assert prior.g_max == pop_priors.tunbridge_g_max(pop.ellipticity_max,
+                                                         distortion=distortion)
+        g1, g2 = np.random.default_rng(5).uniform(-1, 1, (2, 1000))
+        ref = pop_priors.tunbridge_density_g(g1, g2, pop.ellipticity_b, pop.ellipticity_c,
+                                             pop.ellipticity_max, distortion=distortion)
+        np.testing.assert_array_equal(prior.density(g1, g2), ref)
+        # the prior's rms per component against the population's, integrated directly
+        # (was: 200,000 draws, rel=0.01)
+        num, den = (_tunbridge_moment(pop, k) for k in (2, 0))
+        assert prior.rms == pytest.approx(math.sqrt(0.5 * num / den), rel=1e-3)
     for preset in ("reference", "radiolensfit"):
-        size = lf.SizePrior("population", lf.PopulationConfig(size_preset=preset))
+        cfg = PopulationConfig(size_preset=preset)
+        size = SizePrior("population", cfg)
         la = np.linspace(size.lo, size.hi, 20001)
         dens = np.exp(size.logpdf(la, 1e-4))
         assert np.trapezoid(dens, la) == pytest.approx(1.0, rel=1e-6)
+        ref = pop_priors.scale_length_prior(cfg, per_arcsec=ARCSEC_TO_RAD)
+        np.testing.assert_array_equal(size.logpdf(la, 1e-4), ref.logpdf(la, 1e-4))
+        assert size.flux_dependent == (preset == "radiolensfit")
 
 
 # --- recovery ------------------------------------------------------------------------------
@@ -441,7 +475,7 @@ def test_field_of_three_sources(cov):
     n_ = np.sqrt(1 - l_ * l_ - m_ * m_)  # the inverse SIN projection
     dec = np.arcsin(m_ * math.cos(dec0) + n_ * math.sin(dec0))
     ra = ra0 + np.arctan2(l_, n_ * math.cos(dec0) - m_ * math.sin(dec0))
-    l2, m2 = lf.radec_to_lm(ra, dec, ra0, dec0)
+    l2, m2 = radec_to_lm(ra, dec, ra0, dec0)
     np.testing.assert_allclose(l2, l_, rtol=0, atol=1e-15)
     np.testing.assert_allclose(m2, m_, rtol=0, atol=1e-15)
     res2 = fit_field(vis, np.stack([ra, dec], 1), phase_centre=(ra0, dec0), method=method)
@@ -469,3 +503,55 @@ def test_instrument_noise_matches_the_fitted_chi2(tiny_cfg):
     r = LensFit().measure(obs)
     assert r.extra["chi2_per_dof"] == pytest.approx(1.0, abs=0.02)
     assert instrument(tiny_cfg.telescope).sigma_rows().shape == obs.visibilities.sigma.shape
+
+
+# --- the accuracy settings -----------------------------------------------------------------
+def test_default_params_are_the_measured_settings():
+    """The default LensfitParams are the numbers radioshear's lensfit was measured with."""
+    p = LensfitParams()
+    assert p == DEFAULT_PARAMS and eval(repr(p), {"LensfitParams": LensfitParams}) == p
+    assert (p.facet_scales, p.nest_eps, p.k_min_fraction, p.alias_min_udelta) == \
+        (16.0, 0.14, 0.1, 0.05)
+    assert (p.alpha_fit_min_arcsec, p.alpha_fit_max_arcsec, p.flat_alpha_min_arcsec,
+            p.flat_alpha_max_arcsec) == (0.01, 10.0, 0.01, 10.0)
+    assert (p.n_alpha_scan, p.lm_max_iter, p.lm_tol, p.g_step_max, p.rail_g) == \
+        (24, 60, 1e-9, 0.99, 0.95)
+    assert (p.regrid_offset_arcsec, p.prune_chi2_budget, p.field_tol) == (0.05, 1e-3, 0.01)
+    assert (p.n_g, p.g_span_sigma, p.n_fine, p.n_alpha_nodes, p.alpha_span_sigma,
+            p.n_flux_nodes, p.flux_span_sigma) == (9, 4.5, 81, 7, 4.5, 13, 6.0)
+    m = LensFit()
+    assert m.params is DEFAULT_PARAMS and "params" not in m.options
+    assert m.options["facet_arcsec"] == pytest.approx(16 * 1.5 / 1.678, rel=1e-3)
+
+
+@pytest.mark.parametrize("kw,name", [({"n_g": 8}, "lensfit.n_g"), ({"n_g": 9.0}, "lensfit.n_g"),
+                                     ({"nest_eps": 0.0}, "lensfit.nest_eps"),
+                                     ({"lm_tol": float("nan")}, "lensfit.lm_tol"),
+                                     ({"rail_g": 0.995}, "lensfit.rail_g"),
+                                     ({"g_step_max": 1.0}, "lensfit.g_step_max"),
+                                     ({"n_fine": True}, "lensfit.n_fine"),
+                                     ({"alpha_fit_max_arcsec": 0.005},
+                                      "lensfit.alpha_fit_max_arcsec")])
+def test_bad_params(kw, name):
+    with pytest.raises(ConfigError, match=name):
+        LensfitParams(**kw)
+    with pytest.raises(ConfigError, match=name):
+        LensFit(params=kw)  # a dict of fields, as --method-options gives it
+
+
+def test_params_reach_the_fit(cov):
+    inst, c, _ = cov
+    with pytest.raises(ConfigError, match="lensfit.params"):
+        LensFit(params={"n_gg": 9})
+    with pytest.raises(ConfigError, match="lensfit.params"):
+        LensFit(params=3)
+    coarse = LensFit(pixel_window=None, params={"facet_scales": 8.0, "lm_max_iter": 1})
+    assert coarse.params.facet_scales == 8.0 and coarse.options["params"]["lm_max_iter"] == 1
+    assert coarse.du == pytest.approx(2 * LensFit().du)
+    obs = _obs(_vis(cov, predict_exponential(c.uvw_m, inst.freq_hz, **GAL), noise=1.0))
+    assert coarse.measure(obs).extra["ml_iterations"] == 1
+    vis = obs.visibilities
+    with pytest.raises(ConfigError, match="fit_field.params"):
+        fit_field(vis, [(0.0, 0.0)], method=coarse, params=DEFAULT_PARAMS)
+    a = fit_field(vis, [(0.0, 0.0)], params={"lm_max_iter": 1}, n_iter=1)[0]
+    assert a.extra["ml_iterations"] == 1

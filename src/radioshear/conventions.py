@@ -110,3 +110,61 @@ def to_ducc(image):
 def from_ducc(image):
     """Inverse of :func:`to_ducc`."""
     return np.ascontiguousarray(np.asarray(image).T)
+
+
+def chi_modulus_from_g(g_modulus):
+    """Modulus of the distortion of a reduced shear of modulus ``|g|``.
+
+    Parameters
+    ----------
+    g_modulus : float or ndarray
+        ``|g|``, in ``[0, 1)``.
+
+    Returns
+    -------
+    float or ndarray
+        ``|χ| = 2 |g| / (1 + |g|²)`` (:func:`g_to_chi` for a modulus).
+    """
+    g = np.asarray(g_modulus, dtype=float)
+    return 2.0 * g / (1.0 + g * g)
+
+
+def g_modulus_from_chi(chi_modulus):
+    """Modulus of the reduced shear of a distortion of modulus ``|χ|`` (inverse of
+    :func:`chi_modulus_from_g`).
+
+    Parameters
+    ----------
+    chi_modulus : float or ndarray
+        ``|χ|``, in ``[0, 1]``.
+
+    Returns
+    -------
+    float or ndarray
+        ``|g| = |χ| / (1 + sqrt(1 - |χ|²))`` (:func:`chi_to_g` for a modulus).
+    """
+    chi = np.asarray(chi_modulus, dtype=float)
+    return chi / (1.0 + np.sqrt(1.0 - chi * chi))
+
+
+def chi_g_area_jacobian(g_modulus):
+    """Area Jacobian ``d²χ / d²g`` of the map g → χ at modulus ``|g|``.
+
+    An isotropic density in the χ plane, ``p_χ``, is ``p_χ(χ(g)) d²χ/d²g`` per unit area
+    of the g plane, with ``d²χ/d²g = (|χ| / |g|) d|χ|/d|g|``.
+
+    Parameters
+    ----------
+    g_modulus : float or ndarray
+        ``|g|``, in ``[0, 1)``.
+
+    Returns
+    -------
+    float or ndarray
+        ``4 (1 - |g|²) / (1 + |g|²)³``.
+    """
+    g = np.asarray(g_modulus, dtype=float)
+    return 4.0 * (1.0 - g * g) / (1.0 + g * g) ** 3
+
+
+__all__ += ["chi_modulus_from_g", "g_modulus_from_chi", "chi_g_area_jacobian"]
