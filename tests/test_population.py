@@ -14,7 +14,13 @@ from scipy.special import ndtr, ndtri
 
 from radioshear.config import PopulationConfig
 from radioshear.constants import EXPONENTIAL_HLR_PER_SCALE, UJY_TO_JY
-from radioshear.conventions import chi_to_g, g_to_chi
+from radioshear.conventions import (
+    chi_g_area_jacobian,
+    chi_modulus_from_g,
+    chi_to_g,
+    g_modulus_from_chi,
+    g_to_chi,
+)
 from radioshear.observation import source_seed, source_streams
 from radioshear.population import CATALOGUE_COLUMNS, Galaxy, draw_galaxy, priors, render_galaxy
 
@@ -197,6 +203,44 @@ class TestSersicIndex:
         assert stats.kstest(n, "uniform", args=(0.7, 1.3)).pvalue > KS_P
 
 
+class TestScaleLengthPrior:
+    """The size prior as a density of ln α (what lensfit evaluates)."""
+
+    @pytest.mark.parametrize("preset", ["reference", "radiolensfit"])
+    def test_is_the_drawn_distribution(self, preset):
+        cfg = PopulationConfig(size_preset=preset)
+        p = priors.scale_length_prior(cfg)
+        k = EXPONENTIAL_HLR_PER_SCALE
+        flux_jy = 1e-4
+        if preset == "reference":
+            mu, sigma = np.log(cfg.hlr_median_arcsec / k), cfg.hlr_sigma_ln
+            lo, hi = np.log(cfg.hlr_min_arcsec / k), np.log(cfg.hlr_max_arcsec / k)
+            assert not p.flux_dependent
+        else:
+            mu = cfg.rlf_intercept + cfg.rlf_slope * np.log(flux_jy / UJY_TO_JY)
+            sigma = cfg.rlf_sigma
+            lo, hi = np.log(cfg.rlf_alpha_min_arcsec), np.log(cfg.rlf_alpha_max_arcsec)
+            assert p.flux_dependent
+        assert p.mean(flux_jy) == pytest.approx(mu, rel=1e-14)
+        assert (p.lo, p.hi) == (pytest.approx(lo, rel=1e-14), pytest.approx(hi, rel=1e-14))
+        la = np.linspace(lo - 0.1, hi + 0.1, 301)
+        ref = stats.truncnorm.logpdf(la, (lo - mu) / sigma, (hi - mu) / sigma, loc=mu,
+                                     scale=sigma)
+        got = p.logpdf(la, flux_jy)
+        inside = (la >= lo) & (la <= hi)
+        np.testing.assert_allclose(got[inside], ref[inside], rtol=1e-12)
+        assert np.all(np.isneginf(got[~inside]))
+
+    def test_units(self):
+        """per_arcsec moves ln α by ln(per_arcsec): the same prior in another unit."""
+        for preset in ("reference", "radiolensfit"):
+            cfg = PopulationConfig(size_preset=preset)
+            a, b = priors.scale_length_prior(cfg), priors.scale_length_prior(cfg,
+                                                                           per_arcsec=1e-3)
+            assert b.lo == pytest.approx(a.lo + np.log(1e-3), rel=1e-14)
+            assert b.mean(2e-4) == pytest.approx(a.mean(2e-4) + np.log(1e-3), rel=1e-14)
+
+
 class TestTunbridge:
     def test_pdf_shape(self):
         e = np.array([0.0, 0.5, 1.0])
@@ -261,6 +305,47 @@ class TestTunbridge:
         gmod = np.hypot(_col(gals, "g1"), _col(gals, "g2"))
         assert gmod.max() <= 0.95
         assert stats.kstest(gmod, tunbridge_cdf).pvalue > KS_P
+
+    @pytest.mark.parametrize("distortion", [True, False])
+    def test_density_in_g_is_the_drawn_distribution(self, tunbridge_cdf, distortion):
+        """tunbridge_density_g (what lensfit evaluates) is the law of the population's g:
+        its radial CDF is the modulus CDF at χ(|g|) (at |g| itself for reduced shears),
+        and it vanishes beyond tunbridge_g_max."""
+        b, c, emax = 0.19, 0.58, 0.95
+        g_max = priors.tunbridge_g_max(emax, distortion=distortion)
+        assert g_max == pytest.approx(chi_to_g(emax, 0.0)[0] if distortion else emax,
+                                      rel=1e-15)
+
+        def radial(r):
+            return priors.tunbridge_density_g(r, 0.0, b, c, emax, distortion=distortion) * r
+
+        norm = integrate.quad(radial, 0.0, g_max, epsabs=0, epsrel=1e-12, limit=200)[0]
+        for r in (0.02, 0.1, 0.25, 0.4, 0.6, 0.7):
+            if r >= g_max:
+                continue
+            got = integrate.quad(radial, 0.0, r, epsabs=0, epsrel=1e-12, limit=200)[0] / norm
+            e = np.hypot(*g_to_chi(r, 0.0)) if distortion else r
+            assert got == pytest.approx(float(tunbridge_cdf(e)), abs=1e-6)
+        outside = priors.tunbridge_density_g(np.array([g_max, 0.99]), 0.0, b, c, emax,
+                                             distortion=distortion)
+        assert np.all(outside == 0.0)
+        # isotropic
+        th = np.linspace(0, np.pi, 7)
+        ring = priors.tunbridge_density_g(0.3 * np.cos(th), 0.3 * np.sin(th), b, c, emax,
+                                          distortion=distortion)
+        np.testing.assert_allclose(ring, ring[0], rtol=1e-14)
+
+    def test_modulus_conversions(self):
+        """The modulus forms of the χ <-> g conversions and the area Jacobian d²χ/d²g."""
+        r = np.linspace(0.0, 0.95, 41)
+        chi = chi_modulus_from_g(r)
+        np.testing.assert_allclose(chi, g_to_chi(r, 0.0)[0], rtol=1e-15, atol=0)
+        np.testing.assert_allclose(g_modulus_from_chi(chi), r, rtol=1e-14, atol=1e-16)
+        h = 1e-6
+        rr = r[1:]
+        dchi = (chi_modulus_from_g(rr + h) - chi_modulus_from_g(rr - h)) / (2 * h)
+        np.testing.assert_allclose(chi_g_area_jacobian(rr),
+                                   chi_modulus_from_g(rr) / rr * dchi, rtol=1e-8)
 
     def test_orientation_uniform(self, default_draws):
         g1, g2 = _col(default_draws, "g1"), _col(default_draws, "g2")
