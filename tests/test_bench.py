@@ -6,24 +6,32 @@ import pytest
 
 from radioshear.cli import main
 from radioshear.errors import ConfigError, DatasetError
-from radioshear.pipeline import bench
+from radioshear.pipeline import BenchRun, SimulationRun, bench
 from radioshear.pipeline.bench import run_bench
 from radioshear.pipeline.simulate import simulate_dataset
 
 OPTS = {"supercals": {"population": "none"}}
 
 
+def _bench(**kw):
+    return run_bench(BenchRun(**kw))
+
+
+def _simulate(out, **kw):
+    return simulate_dataset(SimulationRun(out=out, **kw))
+
+
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory, tiny_cfg):
     root = tmp_path_factory.mktemp("bench") / "ds"
-    simulate_dataset(root, n=6, seed=31, config=tiny_cfg, shard_size=3, progress=False)
+    _simulate(root, n=6, seed=31, config=tiny_cfg, shard_size=3, progress=False)
     return root
 
 
 def test_bench_outputs_and_schema(dataset, tmp_path):
     out = tmp_path / "res"
-    s = run_bench(data=dataset, methods=["moments", "supercals"], out=out, chunk=4,
-                  progress=False, method_options=OPTS)
+    s = _bench(data=dataset, methods=["moments", "supercals"], out=out, chunk=4,
+               progress=False, method_options=OPTS)
     data = json.loads((out / "bench.json").read_text())
     assert data["n_sources"] == 6 == s["n_sources"]
     for name in ("moments", "supercals"):
@@ -43,8 +51,8 @@ def test_bench_outputs_and_schema(dataset, tmp_path):
 
 def test_bench_resumes_without_redoing_sources(dataset, tmp_path, monkeypatch):
     out = tmp_path / "res"
-    run_bench(data=dataset, methods=["moments"], out=out, chunk=2, progress=False,
-              figure=False)
+    _bench(data=dataset, methods=["moments"], out=out, chunk=2, progress=False,
+           figure=False)
     parts = sorted((out / "parts").glob("moments-*/*.fits"))
     assert len(parts) == 3
     parts[1].unlink()  # as if killed before this chunk finished
@@ -52,27 +60,27 @@ def test_bench_resumes_without_redoing_sources(dataset, tmp_path, monkeypatch):
     real = bench.measure_chunk
 
     def counting(*args):
-        calls.append(args[3])
+        calls.append(args[2])  # (run, method, indices, part)
         return real(*args)
 
     monkeypatch.setattr(bench, "measure_chunk", counting)
-    run_bench(data=dataset, methods=["moments"], out=out, chunk=2, progress=False,
-              figure=False)
+    _bench(data=dataset, methods=["moments"], out=out, chunk=2, progress=False,
+           figure=False)
     assert calls == [[2, 3]]
     # other options are other results: nothing is reused
     calls.clear()
-    run_bench(data=dataset, methods=["moments"], out=out, chunk=2, progress=False,
-              figure=False, method_options={"moments": {"estimator": "KSB"}})
+    _bench(data=dataset, methods=["moments"], out=out, chunk=2, progress=False,
+           figure=False, method_options={"moments": {"estimator": "KSB"}})
     assert calls == [[0, 1], [2, 3], [4, 5]]
 
 
 def test_bench_errors_before_any_work(dataset, tmp_path):
-    with pytest.raises(ConfigError, match="--methods"):
-        run_bench(data=dataset, methods=["moments", "nonesuch"], out=tmp_path / "x")
+    with pytest.raises(ConfigError, match="methods = 'nonesuch'"):
+        _bench(data=dataset, methods=["moments", "nonesuch"], out=tmp_path / "x")
     with pytest.raises(DatasetError, match="no such directory"):
-        run_bench(data=tmp_path / "missing", methods=["moments"], out=tmp_path / "y")
-    with pytest.raises(ConfigError, match="--n"):
-        run_bench(data=dataset, methods=["moments"], out=tmp_path / "z", n=99)
+        _bench(data=tmp_path / "missing", methods=["moments"], out=tmp_path / "y")
+    with pytest.raises(ConfigError, match="^n = 99"):
+        _bench(data=dataset, methods=["moments"], out=tmp_path / "z", n=99)
     assert not (tmp_path / "x").exists() and not (tmp_path / "z" / "parts").exists()
 
 

@@ -6,10 +6,14 @@ import os
 import numpy as np
 import pytest
 
-from radioshear.errors import DatasetError
+from radioshear.errors import DatasetError, OutputError
 from radioshear.io.dataset import Dataset
 from radioshear.observation import simulate_source
-from radioshear.pipeline import simulate, simulate_dataset
+from radioshear.pipeline import SimulationRun, simulate, simulate_dataset
+
+
+def _simulate(out, **kw):
+    return simulate_dataset(SimulationRun(out=out, **kw))
 
 
 def _arrays(ds):
@@ -21,8 +25,8 @@ def _arrays(ds):
 
 
 def test_dataset_matches_direct_simulation(tmp_path, tiny_cfg):
-    ds = simulate_dataset(tmp_path / "d", n=5, seed=11, config=tiny_cfg, shard_size=2,
-                          progress=False)
+    ds = _simulate(tmp_path / "d", n=5, seed=11, config=tiny_cfg, shard_size=2,
+                   progress=False)
     assert len(ds) == 5 and ds.manifest["complete"]
     assert (tmp_path / "d" / "catalogue.fits").is_file()
     for i in (0, 4):
@@ -39,17 +43,17 @@ def test_dataset_matches_direct_simulation(tmp_path, tiny_cfg):
 
 
 def test_same_seed_same_dataset_whatever_the_worker_count(tmp_path, tiny_cfg):
-    a = simulate_dataset(tmp_path / "a", n=4, seed=3, config=tiny_cfg, shard_size=1,
-                         workers=1, progress=False)
-    b = simulate_dataset(tmp_path / "b", n=4, seed=3, config=tiny_cfg, shard_size=1,
-                         workers=2, progress=False)
+    a = _simulate(tmp_path / "a", n=4, seed=3, config=tiny_cfg, shard_size=1,
+                  workers=1, progress=False)
+    b = _simulate(tmp_path / "b", n=4, seed=3, config=tiny_cfg, shard_size=1,
+                  workers=2, progress=False)
     (xa, ca), (xb, cb) = _arrays(a), _arrays(b)
     np.testing.assert_array_equal(ca, cb)
     for ta, tb in zip(xa, xb, strict=True):
         for u, v in zip(ta, tb, strict=True):
             np.testing.assert_array_equal(u, v)
-    c = simulate_dataset(tmp_path / "c", n=4, seed=4, config=tiny_cfg, shard_size=1,
-                         progress=False)
+    c = _simulate(tmp_path / "c", n=4, seed=4, config=tiny_cfg, shard_size=1,
+                  progress=False)
     assert not np.array_equal(c.catalogue()["flux_jy"], ca["flux_jy"])
 
 
@@ -64,7 +68,7 @@ def test_interrupted_run_resumes_without_redoing_shards(tmp_path, tiny_cfg, monk
 
     monkeypatch.setattr(simulate, "simulate_shard", dies_on_shard_2)
     with pytest.raises(KeyboardInterrupt):
-        simulate_dataset(root, n=6, seed=8, config=tiny_cfg, shard_size=2, progress=False)
+        _simulate(root, n=6, seed=8, config=tiny_cfg, shard_size=2, progress=False)
     with pytest.raises(DatasetError, match="incomplete"):
         Dataset(root)
     first = (root / "shards" / "shard-00000.h5").stat()
@@ -76,19 +80,19 @@ def test_interrupted_run_resumes_without_redoing_shards(tmp_path, tiny_cfg, monk
         return real(*args)
 
     monkeypatch.setattr(simulate, "simulate_shard", counting)
-    ds = simulate_dataset(root, n=6, seed=8, config=tiny_cfg, shard_size=2, progress=False)
+    ds = _simulate(root, n=6, seed=8, config=tiny_cfg, shard_size=2, progress=False)
     assert calls == [2]
     assert (root / "shards" / "shard-00000.h5").stat().st_mtime_ns == first.st_mtime_ns
-    ref = simulate_dataset(tmp_path / "ref", n=6, seed=8, config=tiny_cfg, shard_size=2,
-                           progress=False)
+    ref = _simulate(tmp_path / "ref", n=6, seed=8, config=tiny_cfg, shard_size=2,
+                    progress=False)
     np.testing.assert_array_equal(ds.observation(5).dirty, ref.observation(5).dirty)
 
 
 def test_visibilities_regenerate_bit_identically(tmp_path, tiny_cfg):
-    stored = simulate_dataset(tmp_path / "s", n=2, seed=21, config=tiny_cfg, shard_size=2,
-                              store_visibilities=True, progress=False)
-    plain = simulate_dataset(tmp_path / "p", n=2, seed=21, config=tiny_cfg, shard_size=2,
-                             progress=False)
+    stored = _simulate(tmp_path / "s", n=2, seed=21, config=tiny_cfg, shard_size=2,
+                       store_visibilities=True, progress=False)
+    plain = _simulate(tmp_path / "p", n=2, seed=21, config=tiny_cfg, shard_size=2,
+                      progress=False)
     a = stored.observation(1, visibilities=True).visibilities
     b = plain.observation(1, visibilities=True).visibilities
     for name in ("uvw_m", "vis", "sigma", "weight", "model", "time_s", "ant1", "ant2"):
@@ -98,19 +102,19 @@ def test_visibilities_regenerate_bit_identically(tmp_path, tiny_cfg):
 
 
 def test_parameters_mismatch_and_foreign_directory(tmp_path, tiny_cfg):
-    simulate_dataset(tmp_path / "d", n=2, seed=1, config=tiny_cfg, shard_size=2,
-                     progress=False)
-    with pytest.raises(DatasetError, match="different parameters"):
-        simulate_dataset(tmp_path / "d", n=3, seed=1, config=tiny_cfg, progress=False)
+    _simulate(tmp_path / "d", n=2, seed=1, config=tiny_cfg, shard_size=2,
+              progress=False)
+    with pytest.raises(OutputError, match="different parameters"):
+        _simulate(tmp_path / "d", n=3, seed=1, config=tiny_cfg, progress=False)
     (tmp_path / "other").mkdir()
     (tmp_path / "other" / "notes.txt").write_text("mine")
-    with pytest.raises(DatasetError, match="not a radioshear dataset"):
-        simulate_dataset(tmp_path / "other", n=1, seed=1, config=tiny_cfg, progress=False)
+    with pytest.raises(OutputError, match="not a radioshear dataset"):
+        _simulate(tmp_path / "other", n=1, seed=1, config=tiny_cfg, progress=False)
 
 
 def test_corrupt_and_missing_pieces_give_clear_errors(tmp_path, tiny_cfg):
     root = tmp_path / "d"
-    simulate_dataset(root, n=4, seed=2, config=tiny_cfg, shard_size=2, progress=False)
+    _simulate(root, n=4, seed=2, config=tiny_cfg, shard_size=2, progress=False)
     with pytest.raises(DatasetError, match="no such directory"):
         Dataset(tmp_path / "nope")
     with pytest.raises(DatasetError, match="no manifest"):

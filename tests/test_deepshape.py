@@ -239,13 +239,13 @@ def test_trainset_is_reproducible(tiny_set, tmp_path):
 def tiny_model(tiny_set, tmp_path_factory):
     out = tmp_path_factory.mktemp("model")
     kw = {"batch": 4, "progress": False, "checkpoint_every": 2}
-    training.train_denoiser(tiny_set, out, steps=2, arch=TINY["denoiser"], **kw)
-    training.train_psf_encoder(tiny_set, out, steps=2, arch=TINY["psf-encoder"], **kw)
+    _train(training.train_denoiser, tiny_set, out, steps=2, arch=TINY["denoiser"], **kw)
+    _train(training.train_psf_encoder, tiny_set, out, steps=2, arch=TINY["psf-encoder"], **kw)
     training.tune_schedule(tiny_set, out, n_val=2, lams=(0.1, 1.0), sigma_mins=(0.5,),
                            n_iters=(2, 3), base_iter=2, progress=False)
-    training.train_shape_net(tiny_set, out, stage="noiseless", steps=2,
+    _train(training.train_shape_net, tiny_set, out, stage="noiseless", steps=2,
                              arch=TINY["shape-net"], **kw)
-    training.train_shape_net(tiny_set, out, stage="finetune", steps=2, **kw)
+    _train(training.train_shape_net, tiny_set, out, stage="finetune", steps=2, **kw)
     return out
 
 
@@ -263,18 +263,24 @@ def test_training_writes_every_part_with_provenance(tiny_model):
     assert len(search) == 3 and all(math.isfinite(r["score"]) for r in search)
 
 
+def _train(fn, data, out, **kw):
+    """Call the training ``fn`` with a TrainingParams of the loop keywords in ``kw``."""
+    shape = {k: kw.pop(k) for k in ("stage", "init", "in_channels") if k in kw}
+    return fn(data, out, training.TrainingParams(**kw), **shape)
+
+
 def _killed_after_first_checkpoint(monkeypatch, train, *args, **kw):
     """Run ``train`` until its first checkpoint is written, then interrupt it."""
-    save = training._Loop._save
+    save = training.TrainingLoop._save
 
     def killed(self, step):
         save(self, step)
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(training._Loop, "_save", killed)
+    monkeypatch.setattr(training.TrainingLoop, "_save", killed)
     with pytest.raises(KeyboardInterrupt):
-        train(*args, **kw)
-    monkeypatch.setattr(training._Loop, "_save", save)
+        _train(train, *args, **kw)
+    monkeypatch.setattr(training.TrainingLoop, "_save", save)
 
 
 def _assert_same_weights(path_a, path_b):
@@ -288,19 +294,19 @@ def _assert_same_weights(path_a, path_b):
 def test_interrupted_training_resumes_bit_identically(tiny_set, tmp_path, monkeypatch):
     kw = {"steps": 4, "batch": 4, "progress": False, "checkpoint_every": 2,
           "arch": TINY["denoiser"]}
-    training.train_denoiser(tiny_set, tmp_path / "a", **kw)
+    _train(training.train_denoiser, tiny_set, tmp_path / "a", **kw)
     _killed_after_first_checkpoint(monkeypatch, training.train_denoiser, tiny_set,
                                    tmp_path / "b", **kw)
     assert not (tmp_path / "b" / "denoiser.pt").exists()
-    training.train_denoiser(tiny_set, tmp_path / "b", **kw)
+    _train(training.train_denoiser, tiny_set, tmp_path / "b", **kw)
     _assert_same_weights(tmp_path / "a" / "denoiser.pt", tmp_path / "b" / "denoiser.pt")
     # an unfinished checkpoint of a different training is not silently continued ...
     _killed_after_first_checkpoint(monkeypatch, training.train_denoiser, tiny_set,
                                    tmp_path / "c", **kw)
     with pytest.raises(ConfigError, match="unfinished training"):
-        training.train_denoiser(tiny_set, tmp_path / "c", **{**kw, "steps": 6})
+        _train(training.train_denoiser, tiny_set, tmp_path / "c", **{**kw, "steps": 6})
     # ... while a finished one (its results saved) gives way to a new training
-    training.train_denoiser(tiny_set, tmp_path / "b", **{**kw, "steps": 6})
+    _train(training.train_denoiser, tiny_set, tmp_path / "b", **{**kw, "steps": 6})
     man = json.loads((tmp_path / "b" / "manifest.json").read_text())["denoiser"]
     assert man["steps"] == 6
 
@@ -322,7 +328,7 @@ def test_two_channel_finetune_from_a_one_channel_model(tiny_model, tiny_set, tmp
     out = tmp_path / "m2"
     shutil.copytree(tiny_model, out, ignore=shutil.ignore_patterns("checkpoints"))
     kw = {"batch": 4, "progress": False, "checkpoint_every": 2}
-    training.train_shape_net(tiny_set, out, stage="finetune", init="shape-net", steps=2,
+    _train(training.train_shape_net, tiny_set, out, stage="finetune", init="shape-net", steps=2,
                              in_channels=2, **kw)
     man = json.loads((out / "manifest.json").read_text())["shape-net"]
     assert man["in_channels"] == 2 and man["init"]["file"] == "shape-net.pt"
@@ -330,13 +336,13 @@ def test_two_channel_finetune_from_a_one_channel_model(tiny_model, tiny_set, tmp
     res = get_method("deepshape", model=out, batch_size=2).measure_many(
         _observations(tiny_set, [4, 5]))
     assert [r.flag for r in res] == [0, 0] and all(math.isfinite(r.e1) for r in res)
-    with pytest.raises(ConfigError, match="--in-channels"):  # 2 → 1 is not an extension
-        training.train_shape_net(tiny_set, out, stage="finetune", init="shape-net", steps=2,
+    with pytest.raises(ConfigError, match="^in_channels = "):  # 2 → 1 is not an extension
+        _train(training.train_shape_net, tiny_set, out, stage="finetune", init="shape-net", steps=2,
                                  in_channels=1, **kw)
     # and on to three channels (the dirty image too): no new cache, the same interface
     ref = get_method("deepshape", model=out, batch_size=2).measure_many(
         _observations(tiny_set, [4, 5]))
-    training.train_shape_net(tiny_set, out, stage="finetune", init="shape-net", steps=2,
+    _train(training.train_shape_net, tiny_set, out, stage="finetune", init="shape-net", steps=2,
                              in_channels=3, **kw)
     man = json.loads((out / "manifest.json").read_text())["shape-net"]
     assert man["in_channels"] == 3 and man["previous_stage"]["in_channels"] == 2
@@ -346,8 +352,8 @@ def test_two_channel_finetune_from_a_one_channel_model(tiny_model, tiny_set, tmp
     res = m3.measure_many(_observations(tiny_set, [4, 5]))
     assert [r.flag for r in res] == [0, 0] and all(math.isfinite(r.e1) for r in res)
     assert [r.e1 for r in res] != [r.e1 for r in ref]  # the third channel is read
-    with pytest.raises(ConfigError, match="--in-channels"):
-        training.train_shape_net(tiny_set, out, stage="finetune", init="shape-net", steps=2,
+    with pytest.raises(ConfigError, match="^in_channels = "):
+        _train(training.train_shape_net, tiny_set, out, stage="finetune", init="shape-net", steps=2,
                                  in_channels=4, **kw)
 
 
@@ -389,7 +395,7 @@ def test_ensemble_is_the_mean_of_its_members(tiny_model, tiny_set, tmp_path):
 
     b = tmp_path / "b"
     shutil.copytree(tiny_model, b, ignore=shutil.ignore_patterns("checkpoints"))
-    training.train_shape_net(tiny_set, b, stage="finetune", steps=2, batch=4, seed=5,
+    _train(training.train_shape_net, tiny_set, b, stage="finetune", steps=2, batch=4, seed=5,
                              progress=False, checkpoint_every=2)
     info = training.make_ensemble([tiny_model, b], tmp_path / "ens", command="test")
     assert [m["model_dir"] for m in info["members"]] == [str(tiny_model), str(b)]
@@ -412,11 +418,11 @@ def test_ensemble_is_the_mean_of_its_members(tiny_model, tiny_set, tmp_path):
     with pytest.raises(DatasetError, match="hqs.json differs"):
         training.make_ensemble([tiny_model, b], tmp_path / "bad")
     with pytest.raises(ConfigError, match="is an ensemble"):
-        training.train_shape_net(tiny_set, tmp_path / "ens", stage="finetune",
+        _train(training.train_shape_net, tiny_set, tmp_path / "ens", stage="finetune",
                                  init="shape-net", steps=2, batch=4, progress=False)
-    with pytest.raises(ConfigError, match="--members"):
+    with pytest.raises(ConfigError, match="^members = "):
         training.make_ensemble([tiny_model], tmp_path / "one")
-    with pytest.raises(ConfigError, match="--out"):  # never overwrite a member
+    with pytest.raises(ConfigError, match="^out = "):  # never overwrite a member
         training.make_ensemble([tiny_model, b], b)
     # a shape network refuses a PSF encoder or denoiser it was not trained with
     ens_dir = tmp_path / "ens"
@@ -502,10 +508,10 @@ def test_interrupted_two_channel_finetune_resumes_bit_identically(tiny_model, ti
           "batch": 4, "progress": False, "checkpoint_every": 2}
     for d in ("a", "b"):
         shutil.copytree(tiny_model, tmp_path / d, ignore=shutil.ignore_patterns("checkpoints"))
-    training.train_shape_net(tiny_set, tmp_path / "a", **kw)
+    _train(training.train_shape_net, tiny_set, tmp_path / "a", **kw)
     _killed_after_first_checkpoint(monkeypatch, training.train_shape_net, tiny_set,
                                    tmp_path / "b", **kw)
-    training.train_shape_net(tiny_set, tmp_path / "b", **kw)
+    _train(training.train_shape_net, tiny_set, tmp_path / "b", **kw)
     _assert_same_weights(tmp_path / "a" / "shape-net.pt", tmp_path / "b" / "shape-net.pt")
 
 

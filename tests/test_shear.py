@@ -1,16 +1,15 @@
 """Shear recovery: exact shear, ring cancellation, estimators, protocols, determinism, CLI."""
 
-import argparse
 import json
 
 import numpy as np
 import pytest
 
 from radioshear.conventions import chi_to_g
-from radioshear.errors import ConfigError, DatasetError
+from radioshear.errors import ConfigError, OutputError
 from radioshear.methods import get_method
 from radioshear.pipeline import shear as pshear
-from radioshear.pipeline.shear import run_shear
+from radioshear.pipeline.shear import ShearRun, run_shear
 from radioshear.population import Galaxy, galsim_profile, render_galaxy
 from radioshear.shear import estimators as est
 from radioshear.shear.fields import (
@@ -219,7 +218,7 @@ def _run(tmp, tiny_cfg, **kw):
     args = dict(method="moments", n_fields=4, per_field=4, seed=11, config=tiny_cfg,
                 progress=False, n_boot=BOOT)
     args.update(kw)
-    return run_shear(out=tmp, **args)
+    return run_shear(ShearRun(out=tmp, **args))
 
 
 def test_paired_noise_cancels_noise_on_simulated_fields(tmp_path, tiny_cfg):
@@ -288,7 +287,7 @@ def test_killed_run_resumes_bit_identically(tmp_path, tiny_cfg, monkeypatch):
     assert calls == [2, 3] and doc["timing"]["shards_run"] == 2
     assert (tmp_path / "killed" / "shear.json").read_bytes() == \
         (tmp_path / "full" / "shear.json").read_bytes()
-    with pytest.raises(DatasetError, match="different parameters"):
+    with pytest.raises(OutputError, match="different parameters"):
         _run(tmp_path / "killed", tiny_cfg, seed=12)
     # more fields: only the new shards run, and the result is a fresh run's
     calls.clear()
@@ -308,19 +307,20 @@ def test_killed_run_resumes_bit_identically(tmp_path, tiny_cfg, monkeypatch):
     assert manifest["resolved_options"] == {"estimator": "REGAUSS", "stamp": 64}
     manifest["resolved_options"]["stamp"] = 48
     mpath.write_text(json.dumps(manifest))
-    with pytest.raises(DatasetError, match="different parameters"):
+    with pytest.raises(OutputError, match="different parameters"):
         _run(tmp_path / "killed", tiny_cfg)
 
 
 # --- command line ------------------------------------------------------------------------
 
-def _ns(tmp_path, cfg_file, **kw):
-    a = dict(method="moments", fields=2, per_field=4, seed=0, out=str(tmp_path / "cli"),
-             protocol="pairs", ring=2, shear_max=0.1, workers=1, scheduler=None,
-             config=str(cfg_file), shard_size=1, no_progress=True, bootstrap=20,
-             method_options=None)
+def _argv(tmp_path, cfg_file, **kw):
+    a = {"--method": "moments", "--fields": "2", "--per-field": "4", "--seed": "0",
+         "--out": str(tmp_path / "cli"), "--protocol": "pairs", "--ring": "2",
+         "--shear-max": "0.1", "--workers": "1", "--config": str(cfg_file),
+         "--shard-size": "1", "--bootstrap": "20"}
     a.update(kw)
-    return argparse.Namespace(**a)
+    return ["shear", "--no-progress", *(x for k, v in a.items() if v is not None
+                                       for x in (k, v))]
 
 
 @pytest.fixture
@@ -332,42 +332,60 @@ def cfg_file(tmp_path):
 
 
 def test_cli_parser_and_run(tmp_path, cfg_file, capsys):
-    from radioshear.shear_cli import add_parser, run
+    from radioshear.cli import main
 
-    p = argparse.ArgumentParser()
-    sub = p.add_subparsers(dest="command")
-    add_parser(sub)
-    a = p.parse_args(["shear", "--method", "moments", "--fields", "2", "--per-field", "4",
-                      "--config", str(cfg_file), "--out", str(tmp_path / "o"),
-                      "--bootstrap", "20", "--no-progress", "--protocol", "paired-noise"])
-    assert run(a) == 0
+    assert main(["shear", "--method", "moments", "--fields", "2", "--per-field", "4",
+                 "--config", str(cfg_file), "--out", str(tmp_path / "o"),
+                 "--bootstrap", "20", "--no-progress", "--protocol", "paired-noise"]) == 0
     text = capsys.readouterr().out
     assert "M1 =" in text and "paired-noise" in text and "shear.json" in text
     assert json.loads((tmp_path / "o" / "shear.json").read_text())["n_images"] == 16
 
 
 @pytest.mark.parametrize("change, name", [
-    ({"per_field": 5}, "--per-field"),
-    ({"per_field": 6, "ring": 4}, "--per-field"),
-    ({"method": "nonesuch"}, "--method"),
-    ({"fields": -1}, "--fields"),
-    ({"fields": 0}, "--fields"),
-    ({"seed": -3}, "--seed"),
-    ({"workers": 0}, "--workers"),
-    ({"ring": 1}, "--ring"),
-    ({"shear_max": 1.5}, "--shear-max"),
-    ({"bootstrap": 1}, "--bootstrap"),
-    ({"shard_size": 0}, "--shard-size"),
-    ({"method_options": "{not json"}, "--method-options"),
-    ({"method_options": '{"estimator": "NOPE"}'}, "moments.estimator"),
-    ({"method_options": '{"bogus": 1}'}, "--method-options"),
+    ({"--per-field": "5"}, "--per-field"),
+    ({"--per-field": "6", "--ring": "4"}, "--per-field"),
+    ({"--method": "nonesuch"}, "--method"),
+    ({"--fields": "-1"}, "--fields"),
+    ({"--fields": "0"}, "--fields"),
+    ({"--seed": "-3"}, "--seed"),
+    ({"--workers": "0"}, "--workers"),
+    ({"--ring": "1"}, "--ring"),
+    ({"--shear-max": "1.5"}, "--shear-max"),
+    ({"--bootstrap": "1"}, "--bootstrap"),
+    ({"--shard-size": "0"}, "--shard-size"),
+    ({"--method-options": "{not json"}, "--method-options"),
+    ({"--method-options": '{"estimator": "NOPE"}'}, "moments.estimator"),
+    ({"--method-options": '{"bogus": 1}'}, "--method-options"),
 ])
-def test_cli_errors_are_config_errors(tmp_path, cfg_file, change, name):
-    from radioshear.shear_cli import run
+def test_cli_errors_name_the_flag(tmp_path, cfg_file, capsys, change, name):
+    from radioshear.cli import main
 
-    with pytest.raises(ConfigError, match=name):
-        run(_ns(tmp_path, cfg_file, **change))
+    assert main(_argv(tmp_path, cfg_file, **change)) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("radioshear: error: ") and name in err and err.count("\n") == 1
     assert not (tmp_path / "cli").exists()  # nothing written before the checks
+
+
+@pytest.mark.parametrize("change, name", [
+    ({"per_field": 5}, "per_field"),
+    ({"per_field": 6, "ring": 4}, "per_field"),
+    ({"method": "nonesuch"}, "method"),
+    ({"n_fields": 0}, "n_fields"),
+    ({"seed": -3}, "seed"),
+    ({"workers": 0}, "workers"),
+    ({"ring": 1}, "ring"),
+    ({"shear_max": 1.5}, "shear_max"),
+    ({"n_boot": 1}, "n_boot"),
+    ({"shard_size": 0}, "shard_size"),
+    ({"protocol": "nope"}, "protocol"),
+    ({"method_options": {"estimator": "NOPE"}}, "moments.estimator"),
+    ({"method_options": {"bogus": 1}}, "method_options"),
+])
+def test_library_errors_name_the_parameter(tmp_path, tiny_cfg, change, name):
+    with pytest.raises(ConfigError, match=f"^{name} = "):
+        _run(tmp_path / "lib", tiny_cfg, **change)
+    assert not (tmp_path / "lib").exists()
 
 
 def test_visibility_methods_get_visibilities_with_shared_noise(tiny_cfg):

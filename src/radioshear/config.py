@@ -305,15 +305,17 @@ def load_config(path: str | Path | None) -> SimulationConfig:
     Raises
     ------
     ConfigError
-        The file is missing, is not valid TOML, or holds an invalid value.
+        The file is missing or is not valid TOML (named ``config``: the configuration
+        file), or holds an unknown key or an invalid value (named by its key,
+        ``section.key``).
     """
     if path is None:
         return SimulationConfig()
     path = Path(path)
     if not path.is_file():
-        raise ConfigError("--config", str(path), "an existing TOML file")
+        raise ConfigError("config", str(path), "an existing TOML file")
     try:
         data = tomllib.loads(path.read_text("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError("--config", str(path), f"valid TOML ({exc})") from None
+        raise ConfigError("config", str(path), f"valid TOML ({exc})") from None
     return SimulationConfig.from_dict(data, source=str(path))

@@ -25,7 +25,7 @@ the source's stored seed and the stored configuration (the simulator draws every
 a source from that seed alone).  ``store_visibilities=True`` (``simulate --visibilities``)
 stores them in the shard instead, for small sets that must travel without radioshear.
 
-Integrity.  A shard is written to ``*.partial`` and renamed only once complete, and
+Integrity.  Every file is written atomically (:mod:`radioshear.io.atomic`), and
 ``manifest.json`` says ``"complete": true`` only after every shard exists, so an
 interrupted run never leaves anything that looks complete; re-running the same command
 resumes, skipping finished shards.
@@ -35,14 +35,15 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import DatasetError
+from .atomic import atomic_path, write_json
 
-__all__ = ["Dataset", "DatasetWriter", "CATALOGUE_DTYPE", "FORMAT_NAME", "FORMAT_VERSION"]
+__all__ = ["Dataset", "DatasetWriter", "CATALOGUE_DTYPE", "FORMAT_NAME", "FORMAT_VERSION",
+           "dataset_manifest", "write_manifest", "shard_ok", "write_catalogue_fits"]
 
 FORMAT_NAME = "radioshear-dataset"
 FORMAT_VERSION = 1
@@ -63,6 +64,34 @@ def _shard_name(k: int) -> str:
     return f"shard-{k:05d}.h5"
 
 
+def dataset_manifest(*, n: int, seed: int, shard_size: int, config, path: str,
+                     store_visibilities: bool, complete: bool) -> dict:
+    """The ``manifest.json`` document of a dataset (``config``: a SimulationConfig)."""
+    from .. import __version__
+
+    return {"format": FORMAT_NAME, "version": FORMAT_VERSION, "n_sources": int(n),
+            "seed": int(seed), "shard_size": int(shard_size), "path": path,
+            "store_visibilities": bool(store_visibilities), "config": config.to_dict(),
+            "radioshear_version": __version__, "complete": bool(complete)}
+
+
+def write_manifest(root, manifest: dict) -> Path:
+    """Write ``root/manifest.json`` atomically (sorted keys, indent 2)."""
+    return write_json(Path(root) / "manifest.json", manifest)
+
+
+def shard_ok(path, first: int, count: int) -> bool:
+    """Whether ``path`` is a complete shard of sources ``first .. first+count-1``."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            return (bool(f.attrs.get("complete", False)) and int(f.attrs["first"]) == first
+                    and int(f.attrs["count"]) == count and f["dirty"].shape[0] == count)
+    except (OSError, KeyError):
+        return False
+
+
 @dataclasses.dataclass
 class DatasetWriter:
     """Writes shards of a dataset; see :func:`radioshear.pipeline.simulate_dataset`."""
@@ -71,19 +100,18 @@ class DatasetWriter:
 
     def write_shard(self, k: int, first: int, observations, rows, *,
                     store_visibilities: bool) -> Path:
-        """Write shard ``k`` atomically (``.partial`` then rename)."""
+        """Write shard ``k`` atomically (:func:`radioshear.io.atomic.atomic_path`)."""
         import h5py
 
         shards = self.root / "shards"
         shards.mkdir(parents=True, exist_ok=True)
         final = shards / _shard_name(k)
-        tmp = final.with_suffix(".h5.partial")
         cat = np.zeros(len(rows), CATALOGUE_DTYPE)
         for i, row in enumerate(rows):
             for name in CATALOGUE_DTYPE.names:
                 cat[name][i] = row[name]
         opts = dict(compression="gzip", compression_opts=1, shuffle=True, track_times=False)
-        with h5py.File(tmp, "w", track_order=True) as f:
+        with atomic_path(final) as tmp, h5py.File(tmp, "w", track_order=True) as f:
             f.attrs["first"] = int(first)
             f.attrs["count"] = len(rows)
             f.create_dataset("true", data=np.stack([o.true_image for o in observations]), **opts)
@@ -100,7 +128,6 @@ class DatasetWriter:
                         if value is not None:
                             gi.create_dataset(name, data=value, track_times=False)
             f.attrs["complete"] = True
-        os.replace(tmp, final)
         return final
 
 
@@ -277,7 +304,6 @@ def write_catalogue_fits(root: Path, cat: np.ndarray) -> Path:
     for name, unit in _UNITS.items():
         t[name].unit = unit
     path = Path(root) / "catalogue.fits"
-    tmp = path.with_suffix(".fits.partial")
-    t.write(tmp, format="fits", overwrite=True)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        t.write(tmp, format="fits", overwrite=True)
     return path

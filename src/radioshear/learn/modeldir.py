@@ -25,10 +25,10 @@ The model shipped with radioshear lives in ``radioshear/methods/data/deepshape``
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 from ..errors import DatasetError
+from ..io.atomic import atomic_path, write_json
 from . import require_torch
 
 __all__ = ["SHIPPED_MODEL", "COMPONENTS", "TRAINED_WITH", "model_id", "file_sha",
@@ -98,12 +98,6 @@ def check_trained_with(model_dir, info: dict, where: str) -> None:
                 "shape network again")
 
 
-def _atomic_write_bytes(path: Path, writer) -> None:
-    tmp = path.with_name(path.name + ".partial")
-    writer(tmp)
-    os.replace(tmp, path)
-
-
 def save_component(model_dir, kind: str, net, arch: dict, info: dict, *,
                    name: str | None = None) -> Path:
     """Write ``MODEL_DIR/{name or kind}.pt``; the manifest records ``kind``'s info (with
@@ -118,8 +112,8 @@ def save_component(model_dir, kind: str, net, arch: dict, info: dict, *,
     path = d / f"{name or kind}.pt"
     state = {k: v.detach().cpu() for k, v in net.state_dict().items() if stored_key(k, kind)}
     info = {**info, "libraries": {lib: version(lib) for lib in ("torch", "e2cnn", "deepinv")}}
-    _atomic_write_bytes(path, lambda p: torch.save(
-        {"kind": kind, "arch": arch, "state_dict": state, "info": info}, p))
+    with atomic_path(path) as tmp:
+        torch.save({"kind": kind, "arch": arch, "state_dict": state, "info": info}, tmp)
     if name is None:
         update_manifest(d, kind, info)
     return path
@@ -156,15 +150,17 @@ def load_component(model_dir, kind: str, *, psf_encoder=None, device=None, name=
 
 
 def save_schedule(model_dir, schedule, search: list | None = None, info: dict | None = None):
+    """Write ``hqs.json`` (the schedule, the search table, provenance) and the manifest."""
     d = Path(model_dir)
     d.mkdir(parents=True, exist_ok=True)
     rec = {"schedule": schedule.to_dict(), "search": search or [], "info": info or {}}
     path = d / "hqs.json"
-    _atomic_write_bytes(path, lambda p: p.write_text(json.dumps(rec, indent=1) + "\n"))
+    write_json(path, rec, indent=1, sort_keys=False)
     update_manifest(d, "hqs", {**(info or {}), "schedule": schedule.to_dict()})
 
 
 def load_schedule(model_dir):
+    """The HQS schedule of ``hqs.json`` (the default schedule when there is none)."""
     from .hqs import HQSSchedule
 
     path = Path(model_dir) / "hqs.json"
@@ -177,6 +173,7 @@ def load_schedule(model_dir):
 
 
 def update_manifest(model_dir, kind: str, info: dict) -> None:
+    """Record ``kind``'s ``info`` in ``manifest.json`` (an unreadable one starts afresh)."""
     path = Path(model_dir) / "manifest.json"
     man = {}
     if path.is_file():
@@ -185,8 +182,7 @@ def update_manifest(model_dir, kind: str, info: dict) -> None:
         except ValueError:
             man = {}
     man[kind] = info
-    _atomic_write_bytes(path, lambda p: p.write_text(json.dumps(man, indent=1,
-                                                                default=str) + "\n"))
+    write_json(path, man, indent=1, sort_keys=False)
 
 
 class DeepShapeModel:

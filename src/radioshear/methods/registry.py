@@ -34,14 +34,22 @@ def register(name: str):
 
 
 def available_methods() -> list[str]:
+    """Names of every method (built in and registered), sorted."""
     return sorted(set(_BUILTIN) | set(_REGISTERED))
 
 
 def method_class(name: str) -> type:
-    if name in _REGISTERED:
+    """The class of the method called ``name`` (imported on first use).
+
+    Raises
+    ------
+    ConfigError
+        ``name`` is not a method (named ``method``).
+    """
+    if isinstance(name, str) and name in _REGISTERED:
         return _REGISTERED[name]
-    if name not in _BUILTIN:
-        raise ConfigError("--methods", name, f"one of {', '.join(available_methods())}")
+    if not isinstance(name, str) or name not in _BUILTIN:
+        raise ConfigError("method", name, f"one of {', '.join(available_methods())}")
     module, cls = _BUILTIN[name].split(":")
     return getattr(importlib.import_module(module), cls)
 

@@ -10,12 +10,11 @@ and configuration that made it.
 from __future__ import annotations
 
 import datetime
-import json
-import os
 from pathlib import Path
 
 import numpy as np
 
+from ..io.atomic import write_json
 from ..provenance import git_revision as _git_revision
 
 __all__ = ["calibrate_supercals", "CALIBRATION_FORMAT"]
@@ -25,21 +24,38 @@ CALIBRATION_FORMAT = 1
 
 def calibrate_supercals(*, out, data=None, simulate=None, seed=999, work="calibration-work",
                         workers=1, progress=True, command="") -> dict:
-    """Fit and write SuperCALS' population calibration; returns the written record."""
+    """Fit and write SuperCALS' population calibration; returns the written record.
+
+    Parameters
+    ----------
+    out : path
+        The calibration JSON file to write.
+    data : path, optional
+        Calibration dataset; with ``simulate`` it is created (default ``work/dataset``).
+    simulate : int, optional
+        Simulate this many sources with ``seed`` first.
+    seed : int
+        Seed of ``simulate`` (never one of a test set).
+    work : path
+        Scratch directory of the bench run (resumable).
+    workers : int
+        Local worker processes.
+    command : str
+        The command line that made the file, recorded in it.
+    """
     from .. import __version__
     from ..io.dataset import Dataset
+    from ..methods import get_method
     from ..methods.supercals import fit_population_calibration
-    from .bench import run_bench
+    from .bench import load_results, run_bench
+    from .runs import BenchRun
 
     work = Path(work)
-    summary = run_bench(data=data, methods=["supercals"], out=work, simulate=simulate,
-                        seed=seed, workers=workers, progress=progress, figure=False,
-                        method_options={"supercals": {"population": "none"}})
-    from .bench import load_results
-
+    summary = run_bench(BenchRun(data=data, methods=("supercals",), out=work,
+                                 simulate=simulate, seed=seed, workers=workers,
+                                 progress=progress, figure=False,
+                                 method_options={"supercals": {"population": "none"}}))
     ds = Dataset(summary["dataset"])
-    from ..methods import get_method
-
     t = load_results(work, "supercals", get_method("supercals", population="none").options, ds)
     t = t[t["index"] < summary["n_sources"]]
     ok = (np.asarray(t["flag"]) == 0) & np.isfinite(np.asarray(t["e1"], float))
@@ -54,7 +70,5 @@ def calibrate_supercals(*, out, data=None, simulate=None, seed=999, work="calibr
               "source_level_metrics": summary["methods"]["supercals"]}
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".json.partial")
-    tmp.write_text(json.dumps(record, indent=2, default=float) + "\n")
-    os.replace(tmp, out)
+    write_json(out, record, indent=2, sort_keys=False)
     return record

@@ -8,23 +8,9 @@ tasks whose output exists.
 from __future__ import annotations
 
 import contextlib
-import json
 import os
-from pathlib import Path
 
-__all__ = ["run_tasks", "local_worker_environ", "manifest_matches"]
-
-
-def manifest_matches(path, manifest: dict, *, ignore=()) -> bool:
-    """Whether the JSON manifest at ``path`` equals ``manifest`` except for keys ``ignore``
-    (an unreadable file matches nothing): the resume test of every sharded run."""
-    try:
-        old = json.loads(Path(path).read_text("utf-8"))
-    except (OSError, ValueError):
-        return False
-    drop = set(ignore)
-    return ({k: v for k, v in old.items() if k not in drop}
-            == {k: v for k, v in manifest.items() if k not in drop})
+__all__ = ["run_tasks", "local_worker_environ"]
 
 
 @contextlib.contextmanager
@@ -56,7 +42,6 @@ def local_worker_environ():
             os.environ[name] = saved
         else:
             os.environ.pop(name, None)
-
 
 
 def run_tasks(fn, tasks, *, workers: int = 1, scheduler: str | None = None,

@@ -4,7 +4,8 @@
 measures every galaxy image with one shape method, and fits ``M`` and ``C``
 (:mod:`radioshear.shear.estimators`).
 
-Output directory ``OUT``::
+The run is described by a :class:`~radioshear.pipeline.runs.ShearRun`.  Output
+directory ``OUT`` (format: :mod:`radioshear.io.shear_run`)::
 
     OUT/manifest.json                 the run's parameters (resume checks them)
     OUT/shards/shard-NNNNN.npz        per-image rows of fields [k*S, (k+1)*S) (resume state)
@@ -30,12 +31,9 @@ Output directory ``OUT``::
      "curves": {cut: {...}}, "config": {...}}
 
 Reproducibility: each shard is a pure function of ``(seed, configuration, fields, method,
-options, per_field, ring, protocol, shear_max)``, written to ``*.partial`` and renamed when
-complete.  A shard holds one array per column of
-:data:`radioshear.shear.fields.ROW_COLUMNS` (one row per galaxy image), ``shard_fields``
-and its timings ``t_setup, t_render, t_image, t_measure, t_total`` (wall seconds) and
-``t_cpu`` (CPU seconds).  A killed run resumes by skipping complete shards; rerunning with
-more ``--fields`` (everything else the same) adds shards and keeps the finished ones (with
+options, per_field, ring, protocol, shear_max)``, written atomically.  A killed
+run resumes by skipping complete shards; rerunning with
+more ``n_fields`` (everything else the same) adds shards and keeps the finished ones (with
 fewer it uses the first ones).  The manifest holds the method's *resolved* options (e.g.
 the population calibration SuperCALS loaded), so a run is never resumed with a method
 that has changed under it.  ``shear.json`` is computed
@@ -46,54 +44,44 @@ ducc0 and scipy.fft run single-threaded in each worker; parallelism is across sh
 
 from __future__ import annotations
 
-import json
 import logging
-import math
-import os
 import time
-import zipfile
-from pathlib import Path
 
 import numpy as np
 
-from ..config import SimulationConfig
 from ..errors import ConfigError, DatasetError
+from ..io import shear_run as fmt
+from ..io.atomic import to_jsonable, write_json
 from .executor import local_worker_environ as _local_worker_environ  # noqa: F401
-from .executor import manifest_matches, run_tasks
+from .executor import run_tasks
+from .resume import prepare_run_dir
+from .runs import ShearRun
 
-__all__ = ["run_shear", "shear_shard", "load_rows", "summarise"]
+__all__ = ["ShearRun", "run_shear", "shear_shard", "load_rows", "summarise"]
 
 log = logging.getLogger(__name__)
 
-FORMAT_NAME = "radioshear-shear"
-FORMAT_VERSION = 1
+FORMAT_NAME = fmt.FORMAT_NAME
+FORMAT_VERSION = fmt.FORMAT_VERSION
 ESTIMATOR = "weighted"
 
 
-def shear_shard(root: str, k: int, fields: list, seed: int, config: dict, method: str,
-                options: dict, per_field: int, ring: int, protocol: str,
-                shear_max: float) -> int:
-    """Simulate and measure fields ``fields``; write ``root/shards/shard-k.npz``; return k."""
+def shear_shard(run: ShearRun, k: int, fields: list) -> int:
+    """Simulate and measure fields ``fields`` of ``run``; write shard ``k``; return k."""
     from ..methods import get_method
     from ..shear.fields import ROW_COLUMNS, simulate_field
 
     t0, c0 = time.perf_counter(), time.process_time()
-    cfg = SimulationConfig.from_dict(config)
-    m = get_method(method, **options)
+    m = get_method(run.method, **run.method_options)
     timing: dict = {}
-    parts = [simulate_field(f, seed=seed, cfg=cfg, method=m, per_field=per_field, ring=ring,
-                            protocol=protocol, shear_max=shear_max, timing=timing)
+    parts = [simulate_field(f, seed=run.seed, cfg=run.config, method=m,
+                            per_field=run.per_field, ring=run.ring, protocol=run.protocol,
+                            shear_max=run.shear_max, timing=timing)
              for f in fields]
     rows = {c: np.concatenate([p[c] for p in parts]) for c in ROW_COLUMNS}
     timing["total"] = time.perf_counter() - t0
     timing["cpu"] = time.process_time() - c0  # CPU seconds: robust to other jobs' load
-    out = Path(root) / "shards" / f"shard-{k:05d}.npz"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".partial")
-    with open(tmp, "wb") as fh:
-        np.savez(fh, shard_fields=np.asarray(fields, np.int64),
-                 **{f"t_{key}": np.float64(v) for key, v in timing.items()}, **rows)
-    os.replace(tmp, out)
+    fmt.write_shard(fmt.shard_path(run.out, k), fields, timing, rows)
     return k
 
 
@@ -102,30 +90,16 @@ def _shear_shard_task(*args):
     return shear_shard(*args)
 
 
-def _shard_ok(path: Path, fields: list, n_rows: int) -> bool:
-    try:
-        with np.load(path) as z:
-            return (list(z["shard_fields"]) == list(fields) and z["field"].shape == (n_rows,))
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
-        return False
-
-
 def load_rows(out, *, with_timing: bool = False, paths=None):
     """Per-image rows of ``paths`` (default: every shard under ``out/shards``), sorted by
     (field, unit, member, sign); with ``with_timing`` also the shards' summed timings."""
     from ..shear.fields import ROW_COLUMNS
 
     if paths is None:
-        paths = sorted((Path(out) / "shards").glob("shard-*.npz"))
+        paths = fmt.shard_paths(out)
     if not paths:
         raise DatasetError(f"shear run {out}: no shards")
-    parts, timing = [], {}
-    for p in paths:
-        with np.load(p) as z:
-            parts.append({c: z[c] for c in ROW_COLUMNS})
-            for key in z.files:
-                if key.startswith("t_"):
-                    timing[key[2:]] = timing.get(key[2:], 0.0) + float(z[key])
+    parts, timing = fmt.read_shards(paths, ROW_COLUMNS)
     rows = {c: np.concatenate([p[c] for p in parts]) for c in ROW_COLUMNS}
     order = np.lexsort((-rows["sign"], rows["member"], rows["unit"], rows["field"]))
     rows = {c: v[order] for c, v in rows.items()}
@@ -162,8 +136,8 @@ def summarise(rows: dict, *, method: str, method_options: dict, protocol: str, r
               per_field: int, n_fields: int, seed: int, shear_max: float, n_boot: int,
               config: dict) -> dict:
     """The ``shear.json`` document of a run's rows (module docstring)."""
+    from ..constants import REQUIREMENT_C, REQUIREMENT_M
     from ..shear.estimators import ESTIMATORS, selection_curves, shear_bias, unit_table
-    from ..shear.plots import REQUIREMENT_C, REQUIREMENT_M
 
     t = unit_table(rows, ring=ring, protocol=protocol)
     ests = {e: shear_bias(t, protocol=protocol, estimator=e, n_boot=n_boot, seed=seed)
@@ -186,166 +160,95 @@ def summarise(rows: dict, *, method: str, method_options: dict, protocol: str, r
     return doc
 
 
-def _clean(x):
-    """JSON-safe copy: non-finite floats become None, numpy scalars Python numbers."""
-    if isinstance(x, dict):
-        return {str(k): _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (int, np.integer)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        return float(x) if math.isfinite(x) else None
-    return x
+def resolve_options(run: ShearRun) -> dict:
+    """The method's resolved options (e.g. the calibration it loaded), JSON-safe.
+
+    Bad options fail here, before any work; the resolved options key the resume state and
+    are reported in ``shear.json``.
+    """
+    from ..methods.registry import method_class
+
+    try:
+        cls = method_class(run.method)
+    except ImportError as exc:
+        raise ConfigError("method", run.method, f"a method that can be imported ({exc})") \
+            from None
+    try:
+        return to_jsonable(getattr(cls(**run.method_options), "options", {}) or {})
+    except TypeError as exc:
+        raise ConfigError("method_options", run.method_options,
+                          f"options {run.method!r} accepts ({exc})") from None
 
 
-def _write_json(path: Path, data: dict) -> None:
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(json.dumps(_clean(data), indent=2, sort_keys=True, allow_nan=False) + "\n",
-                   "utf-8")
-    os.replace(tmp, path)
+def _manifest(run: ShearRun, resolved: dict) -> dict:
+    return {"format": FORMAT_NAME, "version": FORMAT_VERSION, "method": run.method,
+            "method_options": to_jsonable(run.method_options), "resolved_options": resolved,
+            "protocol": run.protocol, "n_fields": int(run.n_fields),
+            "per_field": int(run.per_field), "ring": int(run.ring), "seed": int(run.seed),
+            "shear_max": float(run.shear_max), "shard_size": int(run.shard_size),
+            "config": run.config.to_dict()}
 
 
-def _check(name, value, ok, what):
-    if not ok:
-        raise ConfigError(name, value, what)
-
-
-def _is_int(v):
-    return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
-
-
-def run_shear(*, method: str, n_fields: int, per_field: int, out, seed: int = 0,
-              protocol: str = "pairs", ring: int = 2, shear_max: float = 0.1,
-              config: SimulationConfig | None = None, workers: int = 1,
-              scheduler: str | None = None, shard_size: int = 1, progress: bool = True,
-              n_boot: int = 1000, method_options: dict | None = None,
-              overwrite: bool = False, plots: bool = True) -> dict:
+def run_shear(run: ShearRun) -> dict:
     """Run (or resume) a shear-recovery experiment and write its outputs.
 
     Parameters
     ----------
-    method : str
-        Registry name of the shape method.
-    n_fields, per_field : int
-        Fields, and galaxies per field (a multiple of ``ring``).
-    out : path
-        Output directory (module docstring); an existing run with the same parameters
-        resumes, one with other parameters is refused unless ``overwrite``.
-    seed : int
-        Master seed.
-    protocol : {"pairs", "paired-noise"}
-    ring : int
-        Orientations per drawn galaxy, >= 2 (2: 90° pairs).
-    shear_max : float
-        γ1, γ2 ~ U(-shear_max, shear_max), 0 < shear_max < 1.
-    config : SimulationConfig, optional
-    workers, scheduler
-        Local Dask workers (1: in this process), or the address of a Dask scheduler (its
-        workers write the shards, so ``out`` must be on a filesystem they share).
-    shard_size : int
-        Fields per shard (and per task).
-    n_boot : int
-        Bootstrap resamples (fields, and units), >= 2.
-    method_options : dict, optional
-        Keyword arguments of the method's constructor.
+    run : ShearRun
+        Every parameter of the run (:class:`~radioshear.pipeline.runs.ShearRun`).
 
     Returns
     -------
     dict
         The ``shear.json`` document plus ``"timing"`` (seconds summed over shards,
         ``wall_s`` of this call, and the number of shards run now).
+
+    Raises
+    ------
+    ConfigError
+        The method cannot be imported or refuses its options (before any work).
+    OutputError
+        ``run.out`` holds another run or something else (and not ``run.overwrite``).
     """
-    from ..methods import available_methods
-    from ..methods.registry import method_class
-    from ..shear.fields import PROTOCOLS, signs_of
+    from ..shear.fields import signs_of
 
+    if not isinstance(run, ShearRun):
+        raise ConfigError("run", run, "a ShearRun")
     t_start = time.perf_counter()
-    _check("--method", method, isinstance(method, str) and method in available_methods(),
-           f"one of {', '.join(available_methods())}")
-    _check("--fields", n_fields, _is_int(n_fields) and n_fields >= 1, "an integer >= 1")
-    _check("--ring", ring, _is_int(ring) and ring >= 2, "an integer >= 2")
-    _check("--per-field", per_field, _is_int(per_field) and per_field >= ring
-           and per_field % ring == 0,
-           f"a positive multiple of --ring = {ring} (galaxies come in rotated "
-           f"{'pairs' if ring == 2 else 'rings'})")
-    _check("--seed", seed, _is_int(seed) and seed >= 0, "a non-negative integer")
-    _check("--protocol", protocol, protocol in PROTOCOLS, f"one of {PROTOCOLS}")
-    _check("--shear-max", shear_max,
-           isinstance(shear_max, (int, float)) and not isinstance(shear_max, bool)
-           and math.isfinite(shear_max) and 0 < shear_max < 1, "a number in (0, 1)")
-    _check("--workers", workers, _is_int(workers) and workers >= 1, "an integer >= 1")
-    _check("--shard-size", shard_size, _is_int(shard_size) and shard_size >= 1,
-           "an integer >= 1")
-    _check("--bootstrap", n_boot, _is_int(n_boot) and n_boot >= 2, "an integer >= 2")
-    method_options = dict(method_options or {})
-    try:
-        cls = method_class(method)
-    except ImportError as exc:
-        raise ConfigError("--method", method, f"a method that can be imported ({exc})") \
-            from None
-    try:
-        # bad options fail before any work; the resolved options (e.g. the calibration a
-        # method loaded) key the resume state and are reported in shear.json
-        resolved = _clean(getattr(cls(**method_options), "options", {}) or {})
-    except TypeError as exc:
-        raise ConfigError("--method-options", method_options,
-                          f"options {method!r} accepts ({exc})") from None
-    cfg = SimulationConfig() if config is None else config
-    if cfg.imaging.wgridding:
-        raise ConfigError("imaging.wgridding", True, "false for shear runs (fast image path)")
-    n_signs = len(signs_of(protocol))
-    root = Path(out)
-    manifest = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "method": method,
-                "method_options": _clean(method_options), "resolved_options": resolved,
-                "protocol": protocol,
-                "n_fields": int(n_fields), "per_field": int(per_field), "ring": int(ring),
-                "seed": int(seed), "shear_max": float(shear_max),
-                "shard_size": int(shard_size), "config": cfg.to_dict()}
-    mpath = root / "manifest.json"
-    if mpath.exists():
-        same = manifest_matches(mpath, _clean(manifest), ignore=("n_fields",))
-        if not same:  # a different n_fields only adds (or leaves out) whole shards
-            if not overwrite:
-                raise DatasetError(f"shear run {root}: exists with different parameters; "
-                                   "choose another --out or pass --overwrite")
-            import shutil
-
-            shutil.rmtree(root / "shards", ignore_errors=True)
-    elif root.exists() and any(root.iterdir()) and not overwrite:
-        raise DatasetError(f"shear run {root}: directory exists and is not a radioshear "
-                           "shear run; choose another --out")
-    root.mkdir(parents=True, exist_ok=True)
-    _write_json(mpath, manifest)
-
+    resolved = resolve_options(run)
+    n_signs = len(signs_of(run.protocol))
+    root = run.out
+    manifest = _manifest(run, resolved)
+    # a different n_fields only adds (or leaves out) whole shards
+    prepare_run_dir(root, manifest, what="shear run", ignore=("n_fields",),
+                    overwrite=run.overwrite, clear=("shards",))
+    write_json(root / "manifest.json", manifest)
     tasks, paths = [], []
-    for k, first in enumerate(range(0, n_fields, shard_size)):
-        fields = list(range(first, min(first + shard_size, n_fields)))
-        path = root / "shards" / f"shard-{k:05d}.npz"
+    for k, first in enumerate(range(0, run.n_fields, run.shard_size)):
+        fields = list(range(first, min(first + run.shard_size, run.n_fields)))
+        path = fmt.shard_path(root, k)
         paths.append(path)
-        if path.exists() and _shard_ok(path, fields, len(fields) * per_field * n_signs):
+        if path.exists() and fmt.shard_ok(path, fields, len(fields) * run.per_field * n_signs):
             continue
-        tasks.append((str(root), k, fields, int(seed), cfg.to_dict(), method, method_options,
-                      int(per_field), int(ring), protocol, float(shear_max)))
+        tasks.append((run, k, fields))
     n_shards = len(paths)
     log.info("%d of %d shards to run", len(tasks), n_shards)
-    run_tasks(_shear_shard_task, tasks, workers=workers, scheduler=scheduler,
-              progress=progress, total=n_shards, done=n_shards - len(tasks),
+    run_tasks(_shear_shard_task, tasks, workers=run.workers, scheduler=run.scheduler,
+              progress=run.progress, total=n_shards, done=n_shards - len(tasks),
               desc="shear", unit="shard")
     rows, timing = load_rows(root, with_timing=True, paths=paths)
-    doc = summarise(rows, method=method, method_options=resolved,
-                    protocol=protocol, ring=ring, per_field=per_field, n_fields=n_fields,
-                    seed=seed, shear_max=shear_max, n_boot=n_boot, config=cfg.to_dict())
-    _write_json(root / "shear.json", doc)
-    if plots:
+    doc = summarise(rows, method=run.method, method_options=resolved,
+                    protocol=run.protocol, ring=run.ring, per_field=run.per_field,
+                    n_fields=run.n_fields, seed=run.seed, shear_max=run.shear_max,
+                    n_boot=run.n_boot, config=run.config.to_dict())
+    write_json(root / "shear.json", doc)
+    if run.plots:
         from ..shear.plots import plot_field_fit, plot_selection_curves
 
-        title = f"{method}, {protocol}, {doc['n_galaxies']:,} galaxies"
+        title = f"{run.method}, {run.protocol}, {doc['n_galaxies']:,} galaxies"
         plot_selection_curves(doc["curves"], root, title=title)
         plot_field_fit(doc["fields"], root / "shear_fit.png", title=title)
     timing["shards_run"] = len(tasks)
     timing["wall_s"] = time.perf_counter() - t_start
-    _write_json(root / "timing.json", timing)
+    write_json(root / "timing.json", timing)
     return {**doc, "timing": timing}

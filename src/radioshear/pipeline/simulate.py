@@ -13,35 +13,39 @@ many single-threaded worker processes; ``scheduler`` connects to an existing clu
 
 from __future__ import annotations
 
-import json
 import logging
-import os
-from pathlib import Path
 
-from ..config import SimulationConfig
-from ..errors import ConfigError, DatasetError
-from ..io.dataset import FORMAT_NAME, FORMAT_VERSION, Dataset, DatasetWriter, write_catalogue_fits
-from .executor import manifest_matches, run_tasks
+from ..errors import ConfigError
+from ..io.dataset import (
+    Dataset,
+    DatasetWriter,
+    dataset_manifest,
+    shard_ok,
+    write_catalogue_fits,
+    write_manifest,
+)
+from .executor import run_tasks
+from .resume import prepare_run_dir
+from .runs import SimulationRun
 
-__all__ = ["simulate_dataset", "simulate_shard"]
+__all__ = ["SimulationRun", "simulate_dataset", "simulate_shard"]
 
 log = logging.getLogger(__name__)
 
 
-def simulate_shard(root: str, k: int, first: int, count: int, seed: int, config: dict,
-                   path: str, store_visibilities: bool) -> int:
-    """Simulate and write shard ``k`` (sources ``first .. first+count-1``); returns k."""
+def simulate_shard(run: SimulationRun, k: int, first: int, count: int) -> int:
+    """Simulate and write shard ``k`` of ``run`` (sources ``first .. first+count-1``);
+    returns k."""
     from ..observation import simulate_source
 
-    cfg = SimulationConfig.from_dict(config)
     observations, rows = [], []
     for i in range(first, first + count):
-        obs, row = simulate_source(i, seed, cfg, path=path,
-                                   keep_visibilities=store_visibilities)
+        obs, row = simulate_source(i, run.seed, run.config, path=run.path,
+                                   keep_visibilities=run.store_visibilities)
         observations.append(obs)
         rows.append(row)
-    DatasetWriter(Path(root)).write_shard(k, first, observations, rows,
-                                          store_visibilities=store_visibilities)
+    DatasetWriter(run.out).write_shard(k, first, observations, rows,
+                                       store_visibilities=run.store_visibilities)
     return k
 
 
@@ -50,109 +54,51 @@ def simulate_shard_task(*args):
     return simulate_shard(*args)
 
 
-def _manifest(n, seed, shard_size, cfg, path, store_visibilities, complete):
-    from .. import __version__
-
-    return {"format": FORMAT_NAME, "version": FORMAT_VERSION, "n_sources": int(n),
-            "seed": int(seed), "shard_size": int(shard_size), "path": path,
-            "store_visibilities": bool(store_visibilities), "config": cfg.to_dict(),
-            "radioshear_version": __version__, "complete": bool(complete)}
-
-
-def _write_manifest(root: Path, manifest: dict) -> None:
-    tmp = root / "manifest.json.partial"
-    tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n", "utf-8")
-    os.replace(tmp, root / "manifest.json")
-
-
-def _shard_ok(path: Path, first: int, count: int) -> bool:
-    import h5py
-
-    try:
-        with h5py.File(path, "r") as f:
-            return (bool(f.attrs.get("complete", False)) and int(f.attrs["first"]) == first
-                    and int(f.attrs["count"]) == count and f["dirty"].shape[0] == count)
-    except (OSError, KeyError):
-        return False
-
-
-def simulate_dataset(out, *, n: int, seed: int, config: SimulationConfig | None = None,
-                     shard_size: int = 32, workers: int = 1, scheduler: str | None = None,
-                     path: str = "fast", store_visibilities: bool = False,
-                     progress: bool = True, overwrite: bool = False) -> Dataset:
-    """Simulate ``n`` sources into the dataset directory ``out``.
+def simulate_dataset(run: SimulationRun) -> Dataset:
+    """Simulate (or resume) the dataset ``run`` describes.
 
     Parameters
     ----------
-    out : path
-        Dataset directory (created).  If it holds a dataset made with the same
-        ``n, seed, shard_size, config, path, store_visibilities``, the run resumes.
-    n, seed : int
-        Number of sources and master seed.
-    shard_size : int
-        Sources per shard file (and per task).
-    workers : int
-        Local worker processes (1: in this process).
-    scheduler : str, optional
-        Address of an existing Dask scheduler; overrides ``workers``.
-    path : {"fast", "visibility"}
-        Imaging path of :func:`radioshear.observation.observe` (same images to ~1e-9).
-    store_visibilities : bool
-        Store raw visibilities in the shards (~80 MB per source at full size).
+    run : SimulationRun
+        Where, how many, seed, configuration, shard size, imaging path, stored
+        visibilities, and execution (:class:`~radioshear.pipeline.runs.SimulationRun`).
 
     Returns
     -------
     Dataset
+
+    Raises
+    ------
+    OutputError
+        ``run.out`` holds another dataset or something else (and not ``run.overwrite``).
     """
-    from ..observation import PATHS
-
-    cfg = SimulationConfig() if config is None else config
-    for name, value, ok, what in (
-        ("--n", n, isinstance(n, int) and n >= 1, "an integer >= 1"),
-        ("--seed", seed, isinstance(seed, int) and seed >= 0, "a non-negative integer"),
-        ("--shard-size", shard_size, isinstance(shard_size, int) and shard_size >= 1,
-         "an integer >= 1"),
-        ("--workers", workers, isinstance(workers, int) and workers >= 1, "an integer >= 1"),
-        ("--path", path, path in PATHS, f"one of {PATHS}"),
-    ):
-        if not ok:
-            raise ConfigError(name, value, what)
-    root = Path(out)
-    manifest = _manifest(n, seed, shard_size, cfg, path, store_visibilities, complete=False)
-    mpath = root / "manifest.json"
-    if mpath.exists():
-        same = manifest_matches(mpath, manifest, ignore=("complete", "radioshear_version"))
-        if not same and not overwrite:
-            raise DatasetError(f"dataset {root}: exists with different parameters; choose "
-                               "another --out or pass --overwrite")
-        if not same:
-            import shutil
-
-            shutil.rmtree(root / "shards", ignore_errors=True)
-            (root / "catalogue.fits").unlink(missing_ok=True)
-        elif json.loads(mpath.read_text("utf-8")).get("complete"):
-            log.info("dataset %s is already complete", root)
-            return Dataset(root)
-    elif root.exists() and any(root.iterdir()) and not overwrite:
-        raise DatasetError(f"dataset {root}: directory exists and is not a radioshear "
-                           "dataset; choose another --out")
-    root.mkdir(parents=True, exist_ok=True)
-    _write_manifest(root, manifest)
-
+    if not isinstance(run, SimulationRun):
+        raise ConfigError("run", run, "a SimulationRun")
+    root = run.out
+    manifest = dataset_manifest(n=run.n, seed=run.seed, shard_size=run.shard_size,
+                                config=run.config, path=run.path,
+                                store_visibilities=run.store_visibilities, complete=False)
+    old = prepare_run_dir(root, manifest, what="dataset",
+                          ignore=("complete", "radioshear_version"), overwrite=run.overwrite,
+                          clear=("shards", "catalogue.fits"))
+    if old is not None and old.get("complete"):
+        log.info("dataset %s is already complete", root)
+        return Dataset(root)
+    write_manifest(root, manifest)
     tasks = []
-    for k, first in enumerate(range(0, n, shard_size)):
-        count = min(shard_size, n - first)
+    for k, first in enumerate(range(0, run.n, run.shard_size)):
+        count = min(run.shard_size, run.n - first)
         shard = root / "shards" / f"shard-{k:05d}.h5"
-        if shard.exists() and _shard_ok(shard, first, count):
+        if shard.exists() and shard_ok(shard, first, count):
             continue
-        tasks.append((str(root), k, first, count, seed, cfg.to_dict(), path, store_visibilities))
-    n_shards = -(-n // shard_size)
+        tasks.append((run, k, first, count))
+    n_shards = -(-run.n // run.shard_size)
     log.info("%d of %d shards to simulate", len(tasks), n_shards)
-    run_tasks(simulate_shard_task, tasks, workers=workers, scheduler=scheduler,
-              progress=progress, total=n_shards, done=n_shards - len(tasks), desc="simulate",
-              unit="shard")
+    run_tasks(simulate_shard_task, tasks, workers=run.workers, scheduler=run.scheduler,
+              progress=run.progress, total=n_shards, done=n_shards - len(tasks),
+              desc="simulate", unit="shard")
     ds = Dataset(root, require_complete=False)
     write_catalogue_fits(root, ds.catalogue())
     manifest["complete"] = True
-    _write_manifest(root, manifest)
+    write_manifest(root, manifest)
     return Dataset(root)

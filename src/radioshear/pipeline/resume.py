@@ -1,0 +1,112 @@
+"""Resume or overwrite: the one rule for every output directory of a sharded run.
+
+A run directory holds ``manifest.json``, the parameters that fix its results.  Starting a
+run on a directory
+
+* that does not exist or is empty: it is created (a fresh run);
+* whose manifest equals the run's (except the keys that only add or leave out whole
+  shards): the run resumes, keeping every finished shard;
+* whose manifest differs: refused with :class:`~radioshear.errors.OutputError`, unless
+  ``overwrite``, which removes the old results first;
+* that holds anything else: refused, unless ``overwrite`` (nothing of it is removed but
+  the names ``clear`` lists).
+
+The caller writes the new manifest (:func:`radioshear.io.atomic.write_json`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import shutil
+from pathlib import Path
+
+from ..errors import OutputError
+from ..io.atomic import remove_stale_partials, to_jsonable
+
+__all__ = ["manifest_matches", "prepare_run_dir"]
+
+MANIFEST = "manifest.json"
+
+
+def manifest_matches(path, manifest: dict, *, ignore=()) -> bool:
+    """Whether the JSON manifest at ``path`` equals ``manifest`` (as JSON) except for keys
+    ``ignore``; an unreadable file matches nothing."""
+    try:
+        old = json.loads(Path(path).read_text("utf-8"))
+    except (OSError, ValueError):
+        return False
+    if not isinstance(old, dict):
+        return False
+    new = json.loads(json.dumps(to_jsonable(manifest)))
+    drop = set(ignore)
+    return ({k: v for k, v in old.items() if k not in drop}
+            == {k: v for k, v in new.items() if k not in drop})
+
+
+def prepare_run_dir(root, manifest: dict, *, what: str, ignore=(), overwrite: bool = False,
+                    clear=("shards",), own=()) -> dict | None:
+    """Make ``root`` ready for a run with ``manifest`` (module docstring).
+
+    Parameters
+    ----------
+    root : path
+        The run directory.
+    manifest : dict
+        The run's manifest (JSON-able).
+    what : str
+        What the directory holds, in words (``"dataset"``, ``"shear run"``): for messages.
+    ignore : iterable of str
+        Manifest keys a resumed run may change (e.g. the number of shards).
+    overwrite : bool
+        Replace results made with other parameters.
+    clear : iterable of str
+        Entries of ``root`` (files or folders) that hold results, removed on overwrite.
+    own : iterable of str
+        Entries a new run may find in ``root`` (e.g. the dataset a bench simulated there).
+
+    Returns
+    -------
+    dict or None
+        The old manifest when the run resumes, else None.  ``root`` exists afterwards and
+        holds no stale ``*.partial`` files.
+
+    Raises
+    ------
+    OutputError
+        ``root`` holds other results or something else, and ``overwrite`` is false; or it
+        cannot be created.
+    """
+    root = Path(root)
+    mpath = root / MANIFEST
+    old = None
+    if mpath.is_file():
+        if manifest_matches(mpath, manifest, ignore=ignore):
+            old = json.loads(mpath.read_text("utf-8"))
+        elif not overwrite:
+            raise OutputError(f"{what} {root}: exists with different parameters; choose "
+                              "another output directory or pass overwrite")
+        else:
+            _clear(root, clear)
+    elif root.exists() and (not root.is_dir()
+                            or any(p.name not in set(own) for p in root.iterdir())):
+        if not overwrite:
+            raise OutputError(f"{what} {root}: exists and is not a radioshear {what}; "
+                              "choose another output directory")
+        _clear(root, clear)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{what} {root}: cannot create ({exc.strerror or exc})") from None
+    remove_stale_partials(root)
+    return old
+
+
+def _clear(root: Path, names) -> None:
+    for name in names:
+        p = root / name
+        with contextlib.suppress(FileNotFoundError):
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            else:
+                p.unlink()

@@ -1,0 +1,284 @@
+"""Run objects: everything one pipeline run needs, frozen and validated on construction.
+
+A run object is what the public entry points take (``simulate_dataset(run)``,
+``run_shear(run)``, ``run_bench(run)``) and what their tasks carry to the workers (a run
+pickles), so every parameter can be followed from where it is given to where it is used.
+Invalid values raise :class:`~radioshear.errors.ConfigError` naming the field
+(``ConfigError("per_field", 5, ...)``); the command line maps field names to its flags.
+
+Each run has the execution settings ``workers`` (local Dask worker processes; 1 runs in
+this process), ``scheduler`` (address of an existing Dask scheduler, overrides
+``workers``) and ``progress`` (a progress bar on stderr); they never change a result.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..config import SimulationConfig
+from ..errors import ConfigError
+
+__all__ = ["SimulationRun", "ShearRun", "BenchRun"]
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+
+def _check_int(name: str, value, lo: int) -> None:
+    if not (_is_int(value) and value >= lo):
+        raise ConfigError(name, value, "a non-negative integer" if lo == 0
+                          else f"an integer >= {lo}")
+
+
+def _check_common(run) -> None:
+    """Validate (and normalise) the fields every run has."""
+    if run.config is None:
+        object.__setattr__(run, "config", SimulationConfig())
+    if not isinstance(run.config, SimulationConfig):
+        raise ConfigError("config", run.config, "a SimulationConfig")
+    if not isinstance(run.out, Path):
+        if not isinstance(run.out, (str, Path)) or not str(run.out):
+            raise ConfigError("out", run.out, "a directory path")
+        object.__setattr__(run, "out", Path(run.out))
+    _check_int("workers", run.workers, 1)
+    if run.scheduler is not None and not isinstance(run.scheduler, str):
+        raise ConfigError("scheduler", run.scheduler, "a Dask scheduler address")
+
+
+def _check_method(name: str, method) -> None:
+    from ..methods import available_methods
+
+    if not (isinstance(method, str) and method in available_methods()):
+        raise ConfigError(name, method, f"one of {', '.join(available_methods())}")
+
+
+def _check_options(name: str, options) -> dict:
+    if options is None:
+        return {}
+    if not isinstance(options, dict) or not all(isinstance(k, str) for k in options):
+        raise ConfigError(name, options, "a mapping of option names to values")
+    return dict(options)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SimulationRun:
+    """A dataset simulation (:func:`radioshear.pipeline.simulate_dataset`).
+
+    Parameters
+    ----------
+    out : path
+        Dataset directory (created).  If it holds a dataset made with the same ``n, seed,
+        shard_size, config, path, store_visibilities``, the run resumes.
+    n : int
+        Number of sources, >= 1.
+    seed : int
+        Master seed, >= 0.
+    config : SimulationConfig, optional
+        Default ``SimulationConfig()``.
+    shard_size : int
+        Sources per shard file (and per task), >= 1.
+    path : {"fast", "visibility"}
+        Imaging path of :func:`radioshear.observation.observe` (same images to ~1e-9).
+    store_visibilities : bool
+        Store raw visibilities in the shards (~80 MB per source at full size).
+    overwrite : bool
+        Replace a dataset in ``out`` made with other parameters.
+    workers, scheduler, progress
+        Execution (module docstring).
+    """
+
+    out: Path
+    n: int
+    seed: int = 0
+    config: SimulationConfig | None = None
+    shard_size: int = 32
+    path: str = "fast"
+    store_visibilities: bool = False
+    overwrite: bool = False
+    workers: int = 1
+    scheduler: str | None = None
+    progress: bool = True
+
+    def __post_init__(self):
+        from ..observation import PATHS
+
+        _check_common(self)
+        _check_int("n", self.n, 1)
+        _check_int("seed", self.seed, 0)
+        _check_int("shard_size", self.shard_size, 1)
+        if self.path not in PATHS:
+            raise ConfigError("path", self.path, f"one of {PATHS}")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ShearRun:
+    """A shear-recovery experiment (:func:`radioshear.pipeline.shear.run_shear`).
+
+    Parameters
+    ----------
+    out : path
+        Output directory; an existing run with the same parameters resumes, one with other
+        parameters is refused unless ``overwrite``.
+    method : str
+        Registry name of the shape method.
+    method_options : dict, optional
+        Keyword arguments of the method's constructor.
+    n_fields : int
+        Shear fields, >= 1.
+    per_field : int
+        Galaxies per field, a positive multiple of ``ring``.
+    seed : int
+        Master seed, >= 0.
+    protocol : {"pairs", "paired-noise"}
+        ``pairs``: +γ only; ``paired-noise``: +γ and −γ with the same galaxies and noise.
+    ring : int
+        Orientations per drawn galaxy, >= 2 (2: 90° pairs).
+    shear_max : float
+        γ1, γ2 ~ U(−shear_max, shear_max) per field, 0 < shear_max < 1.
+    config : SimulationConfig, optional
+        ``imaging.wgridding`` must be false (the fast image path).
+    shard_size : int
+        Fields per shard (and per task), >= 1.
+    n_boot : int
+        Bootstrap resamples (fields, and units), >= 2.
+    overwrite : bool
+        Replace a run in ``out`` made with other parameters.
+    plots : bool
+        Write the selection-curve and field-fit figures.
+    workers, scheduler, progress
+        Execution (module docstring).
+    """
+
+    out: Path
+    method: str
+    n_fields: int
+    per_field: int
+    method_options: dict | None = None
+    seed: int = 0
+    protocol: str = "pairs"
+    ring: int = 2
+    shear_max: float = 0.1
+    config: SimulationConfig | None = None
+    shard_size: int = 1
+    n_boot: int = 1000
+    overwrite: bool = False
+    plots: bool = True
+    workers: int = 1
+    scheduler: str | None = None
+    progress: bool = True
+
+    def __post_init__(self):
+        from ..shear.fields import PROTOCOLS
+
+        _check_common(self)
+        _check_method("method", self.method)
+        object.__setattr__(self, "method_options",
+                           _check_options("method_options", self.method_options))
+        _check_int("n_fields", self.n_fields, 1)
+        _check_int("ring", self.ring, 2)
+        if not (_is_int(self.per_field) and self.per_field >= self.ring
+                and self.per_field % self.ring == 0):
+            raise ConfigError("per_field", self.per_field,
+                              f"a positive multiple of ring = {self.ring} (galaxies come in "
+                              f"rotated {'pairs' if self.ring == 2 else 'rings'})")
+        _check_int("seed", self.seed, 0)
+        if self.protocol not in PROTOCOLS:
+            raise ConfigError("protocol", self.protocol, f"one of {PROTOCOLS}")
+        s = self.shear_max
+        if not (isinstance(s, (int, float)) and not isinstance(s, bool) and math.isfinite(s)
+                and 0 < s < 1):
+            raise ConfigError("shear_max", s, "a number in (0, 1)")
+        _check_int("shard_size", self.shard_size, 1)
+        _check_int("n_boot", self.n_boot, 2)
+        if self.config.imaging.wgridding:
+            raise ConfigError("imaging.wgridding", True,
+                              "false for shear runs (fast image path)")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class BenchRun:
+    """The Table 1 benchmark (:func:`radioshear.pipeline.bench.run_bench`).
+
+    Parameters
+    ----------
+    out : path
+        Results directory (created; a run with other methods, options or ``n`` on the same
+        dataset adds to it, one on another dataset is refused unless ``overwrite``).
+    methods : tuple of str
+        Registry names, at least one.
+    method_options : dict, optional
+        ``{method name: {option: value}}``, keyword arguments of each method's constructor.
+    data : path, optional
+        Dataset directory; with ``simulate`` it is created (default ``out/dataset``).
+    n : int, optional
+        Use the first ``n`` sources (default all).
+    simulate : int, optional
+        Simulate this many sources with ``seed`` and ``config`` first (resumes).
+    seed : int
+        Seed of ``simulate``.
+    config : SimulationConfig, optional
+        Configuration of ``simulate``.
+    chunk : int
+        Sources per task (and per resumable part file), >= 1.
+    figure : bool
+        Write Fig. 4 (``fig4_residuals.png``).
+    overwrite : bool
+        Replace the results of another dataset in ``out``.
+    workers, scheduler, progress
+        Execution (module docstring).
+    """
+
+    out: Path
+    methods: tuple[str, ...]
+    method_options: dict | None = None
+    data: Path | None = None
+    n: int | None = None
+    simulate: int | None = None
+    seed: int = 0
+    config: SimulationConfig | None = None
+    chunk: int = 32
+    figure: bool = True
+    overwrite: bool = False
+    workers: int = 1
+    scheduler: str | None = None
+    progress: bool = True
+
+    def __post_init__(self):
+        _check_common(self)
+        methods = self.methods
+        if isinstance(methods, str) or not methods:
+            raise ConfigError("methods", methods, "at least one method name")
+        methods = tuple(methods)
+        for name in methods:
+            _check_method("methods", name)
+        if len(set(methods)) != len(methods):
+            raise ConfigError("methods", ",".join(methods), "each method once")
+        object.__setattr__(self, "methods", methods)
+        opts = _check_options("method_options", self.method_options)
+        for name, o in opts.items():
+            if name not in methods:
+                raise ConfigError("method_options", name,
+                                  f"options of one of the methods run ({', '.join(methods)})")
+            opts[name] = _check_options(f"method_options.{name}", o)
+        object.__setattr__(self, "method_options", opts)
+        if self.data is not None:
+            if not isinstance(self.data, (str, Path)):
+                raise ConfigError("data", self.data, "a dataset directory")
+            object.__setattr__(self, "data", Path(self.data))
+        if self.n is not None:
+            _check_int("n", self.n, 1)
+        if self.simulate is not None:
+            _check_int("simulate", self.simulate, 1)
+        elif self.data is None:
+            raise ConfigError("data", None, "a dataset directory (or simulate = N)")
+        _check_int("seed", self.seed, 0)
+        _check_int("chunk", self.chunk, 1)
+
+    def options_of(self, method: str) -> dict:
+        """The options given for ``method`` (``{}`` when none)."""
+        return self.method_options.get(method, {})
