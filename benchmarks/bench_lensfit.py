@@ -107,11 +107,11 @@ def by_sersic(t, est, flags) -> list:
 def stage_bench(data, n, out) -> tuple[dict, object, float]:
     from astropy.table import Table
 
-    from radioshear.pipeline.bench import run_bench
+    from radioshear.pipeline.bench import BenchRun, run_bench
 
     t0 = time.perf_counter()
-    summary = run_bench(data=data, methods=["lensfit"], out=out, n=n, workers=1,
-                        progress=False)
+    summary = run_bench(BenchRun(data=data, methods=("lensfit",), out=out, n=n, workers=1,
+                                 progress=False))
     wall = time.perf_counter() - t0
     t = Table.read(Path(out) / "sources_lensfit.fits")
     return summary, t, wall

@@ -39,7 +39,7 @@ from pathlib import Path
 for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
-from radioshear.pipeline.shear import run_shear  # noqa: E402
+from radioshear.pipeline.shear import ShearRun, run_shear  # noqa: E402
 from radioshear.shear.plots import REQUIREMENT_C, REQUIREMENT_M  # noqa: E402
 
 
@@ -58,11 +58,11 @@ def _run(a, out, *, workers, protocol=None, method=None, fresh=False):
         shutil.rmtree(out)
     load0 = _load()
     t = time.perf_counter()
-    doc = run_shear(method=method or a.method, n_fields=a.fields, per_field=a.per_field,
-                    out=out, seed=a.seed, protocol=protocol or a.protocol, ring=a.ring,
-                    workers=workers, shard_size=a.shard_size, progress=not a.no_progress,
-                    n_boot=a.bootstrap,
-                    method_options=json.loads(a.method_options) if a.method_options else None)
+    doc = run_shear(ShearRun(
+        method=method or a.method, n_fields=a.fields, per_field=a.per_field, out=out,
+        seed=a.seed, protocol=protocol or a.protocol, ring=a.ring, workers=workers,
+        shard_size=a.shard_size, progress=not a.no_progress, n_boot=a.bootstrap,
+        method_options=json.loads(a.method_options) if a.method_options else None))
     wall = time.perf_counter() - t
     info = {"machine": _machine(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
             "load_before": load0, "load_after": _load(), "workers": workers, "wall_s": wall,

@@ -101,11 +101,12 @@ def bench_shared_psf(cfg, n_gal, gap):
 
 
 def bench_bytes(cfg, n):
-    from radioshear.pipeline import simulate_dataset
+    from radioshear.pipeline import SimulationRun, simulate_dataset
 
     root = Path(tempfile.mkdtemp(prefix="rs-bench-"))
     try:
-        simulate_dataset(root / "d", n=n, seed=0, config=cfg, shard_size=n, progress=False)
+        simulate_dataset(SimulationRun(out=root / "d", n=n, seed=0, config=cfg, shard_size=n,
+                                       progress=False))
         size = sum(p.stat().st_size for p in (root / "d").rglob("*") if p.is_file())
         return size / n
     finally:

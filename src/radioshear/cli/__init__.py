@@ -39,6 +39,8 @@ def build_parser() -> Parser:
 def _message(exc: RadioshearError, args) -> str:
     if isinstance(exc, ConfigError) and args is not None and hasattr(args, "_parser"):
         flag = flag_of(args._parser, args._aliases, exc.name)
+        if exc.value is None:
+            return f"{flag}: missing, expected {exc.expected}"
         return f"{flag} = {exc.value!r}: expected {exc.expected}"
     return str(exc)
 

@@ -70,7 +70,7 @@ def bench_options(methods: list[str], method_options: dict | None, shorthands: d
         if value is None:
             continue
         if method not in methods:
-            raise ConfigError(dest, value, f"used only when --methods includes {method}")
+            raise ConfigError(dest, value, f"--methods to include {method}")
         mine = opts.setdefault(method, {})
         if not isinstance(mine, dict):
             continue  # BenchRun names the bad entry

@@ -147,7 +147,9 @@ def _measure(a) -> int:
     cfg = load_config(a.config)
     try:
         method = get_method(a.method, **(a.method_options or {}))
-    except TypeError as exc:
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as exc:
         raise ConfigError("options", a.method_options,
                           f"options {a.method!r} accepts ({exc})") from None
     obs = _read_ms_observation(a.ms, cfg, a.data_column, a.field)

@@ -128,7 +128,9 @@ def _resolve(run: BenchRun, ds: Dataset | None) -> dict:
             _dataset_options(name, run.options_of(name), ds)
         try:
             resolved[name] = getattr(cls(**opts), "options", {})
-        except TypeError as exc:
+        except ConfigError:
+            raise
+        except (TypeError, ValueError) as exc:
             raise ConfigError(f"method_options.{name}", run.options_of(name),
                               f"options {name!r} accepts ({exc})") from None
     return resolved

@@ -184,7 +184,7 @@ class ShearRun:
         if not (_is_int(self.per_field) and self.per_field >= self.ring
                 and self.per_field % self.ring == 0):
             raise ConfigError("per_field", self.per_field,
-                              f"a positive multiple of ring = {self.ring} (galaxies come in "
+                              f"a positive multiple of the ring size {self.ring} (galaxies come in "
                               f"rotated {'pairs' if self.ring == 2 else 'rings'})")
         _check_int("seed", self.seed, 0)
         if self.protocol not in PROTOCOLS:
@@ -275,7 +275,7 @@ class BenchRun:
         if self.simulate is not None:
             _check_int("simulate", self.simulate, 1)
         elif self.data is None:
-            raise ConfigError("data", None, "a dataset directory (or simulate = N)")
+            raise ConfigError("data", None, "a dataset directory (or sources to simulate)")
         _check_int("seed", self.seed, 0)
         _check_int("chunk", self.chunk, 1)
 

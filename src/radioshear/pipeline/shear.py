@@ -175,7 +175,9 @@ def resolve_options(run: ShearRun) -> dict:
             from None
     try:
         return to_jsonable(getattr(cls(**run.method_options), "options", {}) or {})
-    except TypeError as exc:
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as exc:
         raise ConfigError("method_options", run.method_options,
                           f"options {run.method!r} accepts ({exc})") from None
 

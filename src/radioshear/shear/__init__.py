@@ -7,7 +7,7 @@
 * :mod:`radioshear.shear.plots` -- selection-curve and field-fit figures.
 
 The sharded, resumable Dask driver is :func:`radioshear.pipeline.shear.run_shear`; the
-command line is ``radioshear shear`` (:mod:`radioshear.shear_cli`).
+command line is ``radioshear shear`` (:mod:`radioshear.cli.shear`).
 """
 
 from .estimators import CUTS, ESTIMATORS, field_shears, fit_bias, selection_curves, shear_bias
