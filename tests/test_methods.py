@@ -199,7 +199,7 @@ def test_garbage_input_is_a_flagged_row(name, garbage, psf2):
 
 
 def test_unknown_method_and_bad_options():
-    with pytest.raises(ConfigError, match="--methods"):
+    with pytest.raises(ConfigError, match="^method = "):
         get_method("nonesuch")
     with pytest.raises(ConfigError, match="moments.estimator"):
         get_method("moments", estimator="XYZ")
