@@ -338,3 +338,93 @@ class TestLoadConfig:
     def test_directory_is_not_a_file(self, tmp_path):
         with pytest.raises(ConfigError):
             load_config(tmp_path)
+
+
+# -- run objects, the resume rule, the CLI's flag names ----------------------------------
+
+class TestRunObjects:
+    def test_frozen_validated_and_picklable(self, tmp_path):
+        import dataclasses
+        import pickle
+
+        from radioshear.pipeline import BenchRun, ShearRun, SimulationRun
+
+        sim = SimulationRun(out=str(tmp_path / "d"), n=3)
+        assert sim.out == tmp_path / "d" and sim.config == SimulationConfig()
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            sim.n = 4
+        shear = ShearRun(out=tmp_path / "s", method="moments", n_fields=2, per_field=4,
+                         method_options={"estimator": "KSB"})
+        bench = BenchRun(out=tmp_path / "b", methods=["moments"], data=tmp_path / "d")
+        assert bench.methods == ("moments",) and bench.options_of("moments") == {}
+        for run in (sim, shear, bench):
+            assert pickle.loads(pickle.dumps(run)) == run  # tasks carry them to workers
+
+    @pytest.mark.parametrize("kind, kw, name", [
+        ("sim", {"n": 0}, "n"), ("sim", {"n": True}, "n"), ("sim", {"seed": -1}, "seed"),
+        ("sim", {"shard_size": 0}, "shard_size"), ("sim", {"path": "slow"}, "path"),
+        ("sim", {"workers": 0}, "workers"), ("sim", {"config": {}}, "config"),
+        ("shear", {"per_field": 3}, "per_field"), ("shear", {"ring": 1}, "ring"),
+        ("shear", {"method": "nonesuch"}, "method"), ("shear", {"n_fields": 0}, "n_fields"),
+        ("shear", {"shear_max": float("nan")}, "shear_max"), ("shear", {"n_boot": 1}, "n_boot"),
+        ("shear", {"protocol": "x"}, "protocol"),
+        ("shear", {"method_options": [1]}, "method_options"),
+        ("shear", {"config": SimulationConfig(imaging=ImagingConfig(wgridding=True))},
+         "imaging.wgridding"),
+        ("bench", {"methods": []}, "methods"), ("bench", {"methods": "moments"}, "methods"),
+        ("bench", {"methods": ["x"]}, "methods"), ("bench", {"data": None}, "data"),
+        ("bench", {"method_options": {"lensfit": {}}}, "method_options"),
+        ("bench", {"method_options": {"moments": 1}}, "method_options.moments"),
+        ("bench", {"n": 0}, "n"), ("bench", {"chunk": 0}, "chunk"),
+    ])
+    def test_errors_name_the_field(self, tmp_path, kind, kw, name):
+        from radioshear.pipeline import BenchRun, ShearRun, SimulationRun
+
+        base = {"sim": (SimulationRun, {"n": 2}),
+                "shear": (ShearRun, {"method": "moments", "n_fields": 1, "per_field": 2}),
+                "bench": (BenchRun, {"methods": ["moments"], "data": tmp_path})}[kind]
+        with pytest.raises(ConfigError, match=f"^{name} = "):
+            base[0](out=tmp_path / "o", **{**base[1], **kw})
+
+    def test_resume_rule(self, tmp_path):
+        from radioshear.errors import OutputError
+        from radioshear.pipeline.resume import prepare_run_dir
+
+        root = tmp_path / "run"
+        assert prepare_run_dir(root, {"a": 1}, what="run") is None and root.is_dir()
+        (root / "manifest.json").write_text('{"a": 1, "n": 2}')
+        (root / "shards").mkdir()
+        (root / "x.partial").write_text("stale")
+        assert prepare_run_dir(root, {"a": 1, "n": 3}, what="run", ignore=("n",)) == \
+            {"a": 1, "n": 2}
+        assert not (root / "x.partial").exists() and (root / "shards").is_dir()
+        with pytest.raises(OutputError, match="different parameters"):
+            prepare_run_dir(root, {"a": 2}, what="run")
+        assert prepare_run_dir(root, {"a": 2}, what="run", overwrite=True) is None
+        assert not (root / "shards").exists()
+        other = tmp_path / "other"
+        other.mkdir()
+        (other / "mine.txt").write_text("keep")
+        with pytest.raises(OutputError, match="not a radioshear run"):
+            prepare_run_dir(other, {"a": 1}, what="run")
+        (tmp_path / "own").mkdir()
+        (tmp_path / "own" / "dataset").mkdir()
+        assert prepare_run_dir(tmp_path / "own", {"a": 1}, what="run", own=("dataset",)) \
+            is None
+
+    @pytest.mark.parametrize("command, name, flag", [
+        ("shear", "per_field", "--per-field"), ("shear", "n_fields", "--fields"),
+        ("shear", "n_boot", "--bootstrap"), ("shear", "method_options", "--method-options"),
+        ("shear", "config", "--config"), ("shear", "imaging.robust", "imaging.robust"),
+        ("bench", "method_options.moments", "--method-options moments"),
+        ("bench", "method", "--methods"), ("simulate", "store_visibilities", "--visibilities"),
+        ("train", "arch.in_channels", "--arch in_channels"), ("info", "data", "data"),
+        ("simulate", "unknown_thing", "unknown_thing"),
+    ])
+    def test_cli_maps_parameter_names_to_flags(self, command, name, flag):
+        from radioshear.cli import build_parser
+        from radioshear.cli.args import flag_of
+
+        parser = build_parser()
+        sub = next(a for a in parser._actions if a.dest == "command").choices[command]
+        assert flag_of(sub, sub.get_default("_aliases"), name) == flag

@@ -608,3 +608,15 @@ def test_mirror_average_makes_the_method_mirror_equivariant(tiny_set):
     assert np.abs(e).max() > 1e-3
     with pytest.raises(ConfigError, match="deepshape.mirror"):
         get_method("deepshape", mirror="yes")
+
+
+@pytest.mark.parametrize("kw, name", [({"steps": 0}, "steps"), ({"batch": -1}, "batch"),
+                                      ({"lr": float("nan")}, "lr"), ({"lr": 0}, "lr"),
+                                      ({"seed": -1}, "seed"), ({"arch": [1]}, "arch"),
+                                      ({"checkpoint_every": 0}, "checkpoint_every"),
+                                      ({"threads": 0}, "threads")])
+def test_training_params_name_the_bad_field(kw, name):
+    with pytest.raises(ConfigError, match=f"^{name} = "):
+        training.TrainingParams(**kw)
+    p = training.TrainingParams().resolved("psf-encoder")
+    assert (p.steps, p.batch) == (1500, 32) and p.arch == training.DEFAULT_ARCH["psf-encoder"]

@@ -89,7 +89,7 @@ def flag_of(parser: argparse.ArgumentParser, aliases: dict, name: str) -> str:
         for action in parser._actions:
             if action.dest == head and action.dest != "help":
                 longs = [o for o in action.option_strings if o.startswith("--")]
-                flag = (longs or action.option_strings or [action.metavar or head.upper()])[0]
+                flag = (longs or action.option_strings or [action.metavar or head])[0]
                 break
     if flag is None:
         return name
