@@ -14,8 +14,12 @@ Layout
     autoencoder and the shape network.
 :mod:`~radioshear.learn.hqs`
     Half-quadratic-splitting plug-and-play reconstruction, batched, in Fourier space.
+:mod:`~radioshear.learn.loop`
+    The resumable training loop (checkpoints, curves) and its ``TrainingParams``.
 :mod:`~radioshear.learn.training`
-    Resumable training loops with checkpoints and training curves.
+    The trainings of the denoiser, the PSF encoder and the shape network.
+:mod:`~radioshear.learn.schedule`, :mod:`~radioshear.learn.ensemble`
+    The HQS schedule search (and the cached reconstructions); ensembles of shape nets.
 :mod:`~radioshear.learn.modeldir`
     Model directories: weights, architecture, HQS schedule and their manifest.
 

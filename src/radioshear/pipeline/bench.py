@@ -163,6 +163,12 @@ def _tasks(run: BenchRun, ds: Dataset, resolved: dict, n_use: int) -> tuple[list
     return tasks, n_chunks
 
 
+#: What a results directory without a manifest may hold and still be taken as one: the
+#: dataset ``simulate`` made there, and the outputs of a bench that wrote no manifest.
+_BENCH_ENTRIES = ("dataset", "parts", "bench.json", "table1.md", "fig4_residuals.png",
+                  "sources_*.fits")
+
+
 def run_bench(run: BenchRun) -> dict:
     """Run the methods of ``run`` on its dataset; write the outputs (module docstring).
 
@@ -198,7 +204,7 @@ def run_bench(run: BenchRun) -> dict:
     manifest = {"format": tables.BENCH_FORMAT, "version": 1, "seed": ds.seed,
                 "config": ds.manifest["config"], "path": ds.manifest["path"]}
     prepare_run_dir(out, manifest, what="bench results", overwrite=run.overwrite,
-                    clear=("parts",), own=("dataset",))
+                    clear=("parts",), own=_BENCH_ENTRIES)
     write_json(out / "manifest.json", manifest)
     tasks, n_chunks = _tasks(run, ds, resolved, n_use)
     run_tasks(_measure_chunk_task, tasks, workers=run.workers, scheduler=run.scheduler,

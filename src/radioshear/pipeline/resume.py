@@ -17,6 +17,7 @@ The caller writes the new manifest (:func:`radioshear.io.atomic.write_json`).
 from __future__ import annotations
 
 import contextlib
+import fnmatch
 import json
 import shutil
 from pathlib import Path
@@ -63,7 +64,8 @@ def prepare_run_dir(root, manifest: dict, *, what: str, ignore=(), overwrite: bo
     clear : iterable of str
         Entries of ``root`` (files or folders) that hold results, removed on overwrite.
     own : iterable of str
-        Entries a new run may find in ``root`` (e.g. the dataset a bench simulated there).
+        Names (``fnmatch`` patterns) of entries a run may find in a ``root`` without a
+        manifest (e.g. the dataset a bench simulated there).
 
     Returns
     -------
@@ -88,8 +90,8 @@ def prepare_run_dir(root, manifest: dict, *, what: str, ignore=(), overwrite: bo
                               "another output directory or pass overwrite")
         else:
             _clear(root, clear)
-    elif root.exists() and (not root.is_dir()
-                            or any(p.name not in set(own) for p in root.iterdir())):
+    elif root.exists() and (not root.is_dir() or any(
+            not any(fnmatch.fnmatch(p.name, pat) for pat in own) for p in root.iterdir())):
         if not overwrite:
             raise OutputError(f"{what} {root}: exists and is not a radioshear {what}; "
                               "choose another output directory")
