@@ -5,8 +5,9 @@
 * figures of a shear run: :mod:`radioshear.plotting.shear`.
 
 Shear fields are simulated by :mod:`radioshear.simulate.fields` and measured by
-:func:`radioshear.pipeline.fields.measure_field`; the sharded, resumable driver is
-:func:`radioshear.pipeline.shear.run_shear`.
+:func:`radioshear.pipeline.fields.measure_field`; the sharded, resumable Dask driver is
+:func:`radioshear.pipeline.shear.run_shear`; the command line is ``radioshear shear``
+(:mod:`radioshear.cli.shear`).
 """
 
 from .estimators import CUTS, ESTIMATORS, field_shears, fit_bias, selection_curves, shear_bias
