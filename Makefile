@@ -27,10 +27,12 @@ system-deps:
 demo: $(STAMP)
 	$(BIN)/radioshear demo --out demo-output
 
-test: $(STAMP) system-deps
+# The layer contract (pyproject.toml, [tool.importlinter]) and ruff run before the tests.
+test: $(STAMP) system-deps lint
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
+	$(BIN)/lint-imports --no-cache
 	$(BIN)/ruff check src tests benchmarks
 
 bench: $(STAMP)

@@ -105,7 +105,7 @@ class SimulationRun:
     progress: bool = True
 
     def __post_init__(self):
-        from ..observation import PATHS
+        from ..simulate import PATHS
 
         _check_common(self)
         _check_int("n", self.n, 1)
