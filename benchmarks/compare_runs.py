@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -30,7 +31,8 @@ SKIP = ("seconds", "time", "date", "git", "revision", "wall", "load", "command",
 
 def _skip(key: str) -> bool:
     k = key.lower()
-    return any(s in k for s in SKIP)
+    # timing columns: shear shards' t_setup ... t_cpu, lensfit's x_t_grid_s ...
+    return any(s in k for s in SKIP) or re.fullmatch(r"(x_)?t_\w+", k) is not None
 
 
 class Diff:
