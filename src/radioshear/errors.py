@@ -76,3 +76,4 @@ class Flag(enum.IntFlag):
     NON_FINITE = 4  # a NaN or inf entered or left the measurement
     CALIBRATION_UNTRUSTED = 8  # too few calibration injections were resolved
     BAD_INPUT = 16  # the observation record is malformed for this method
+    OUTSIDE_DOMAIN = 32  # the observation lies outside the method's validated domain

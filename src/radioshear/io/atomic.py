@@ -132,3 +132,92 @@ def remove_stale_partials(folder) -> list[Path]:
     for p in stale:
         _remove(p)
     return stale
+
+
+#: Suffix of the previous directory while :func:`atomic_dir` swaps a new one into place.
+OLD_SUFFIX = ".old" + PARTIAL_SUFFIX
+
+
+def _as_output_error(path: Path, exc: OSError) -> OutputError:
+    return OutputError(f"{path}: cannot write ({exc.strerror or exc})")
+
+
+def _recover_swap(path: Path, old: Path) -> None:
+    """Undo what a run killed in the middle of :func:`atomic_dir`'s swap left: the previous
+    directory comes back if nothing replaced it, else it is removed."""
+    if not (old.exists() or old.is_symlink()):
+        return
+    if path.exists() or path.is_symlink():
+        _remove(old)
+    else:
+        os.replace(old, path)
+
+
+@contextlib.contextmanager
+def atomic_dir(path, *, overwrite: bool = False) -> Iterator[Path]:
+    """Yield a temporary directory beside ``path``; move it onto ``path`` when the block ends.
+
+    The directory counterpart of :func:`atomic_path`, for outputs that are directories
+    (a Measurement Set).  The temporary is ``path`` + :data:`PARTIAL_SUFFIX`, a fixed name,
+    so a run killed while writing leaves a stale temporary that the next call on the same
+    ``path`` removes before it starts (as does :func:`remove_stale_partials`).  On every
+    exit path other than success the temporary is removed.  An existing ``path`` is moved
+    aside (``path`` + :data:`OLD_SUFFIX`), the new directory renamed onto ``path`` and the
+    old one deleted; if that rename fails the old one is put back, and a swap cut short by
+    a kill is undone by the next call.  Two writers of the same ``path`` at once are not
+    supported.
+
+    Parameters
+    ----------
+    path : str or Path
+        The directory to create.  Its parent must exist.
+    overwrite : bool
+        Replace an existing ``path`` (a file or a directory).  If False and ``path``
+        exists, raise :class:`OutputError` before anything is written.
+
+    Yields
+    ------
+    Path
+        The temporary path; it does not exist yet: the block creates it (``mkdir``, or a
+        library that makes its own directory) and fills it.
+
+    Raises
+    ------
+    OutputError
+        ``path`` exists and ``overwrite`` is False; or an ``OSError`` (disk full, read-only
+        file system, permission denied) in the block or the move, naming ``path``.
+    """
+    path = Path(path)
+    tmp, old = _partial(path), path.with_name(path.name + OLD_SUFFIX)
+    try:
+        _recover_swap(path, old)
+        _remove(tmp)
+    except OSError as exc:
+        raise _as_output_error(path, exc) from None
+    if not overwrite and (path.exists() or path.is_symlink()):
+        raise OutputError(f"{path}: already exists (pass overwrite=True to replace it)")
+    try:
+        yield tmp
+        if not (tmp.exists() or tmp.is_symlink()):
+            raise OutputError(f"{path}: nothing was written")
+        if path.exists() or path.is_symlink():
+            os.replace(path, old)
+        try:
+            os.replace(tmp, path)
+        except OSError:
+            if old.exists() or old.is_symlink():
+                os.replace(old, path)
+            raise
+        with contextlib.suppress(OSError):  # the new directory is in place; a stale old
+            _remove(old)  # one is removed by the next call
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
+            _remove(tmp)
+        from ..errors import RadioshearError
+
+        if isinstance(exc, OSError) and not isinstance(exc, RadioshearError):
+            raise _as_output_error(path, exc) from None
+        raise
+
+
+__all__ += ["atomic_dir", "OLD_SUFFIX"]

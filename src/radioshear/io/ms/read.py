@@ -127,8 +127,9 @@ def read_ms(path, *, data_column: str = "DATA", field_id: int = 0
     Stokes I is the ``I`` correlation, or ``(XX + YY)/2``, or ``(RR + LL)/2``, conjugated to
     radioshear's sign convention (package docstring).  A visibility flagged in ``FLAG`` or
     ``FLAG_ROW`` (in either of the two correlations), with a non-positive or non-finite
-    σ/weight or non-finite data, or on an autocorrelation gets ``vis`` 0, ``sigma`` inf and
-    ``flag`` True (imaging gives it weight 0); rows flagged in every channel are dropped.
+    σ/weight or non-finite data, on a row with a non-finite UVW, or on an autocorrelation
+    gets ``vis`` 0, ``sigma`` inf and ``flag`` True (imaging gives it weight 0); rows
+    flagged in every channel are dropped.
     σ comes from ``SIGMA_SPECTRUM``/``SIGMA`` for ``DATA`` and from
     ``WEIGHT_SPECTRUM``/``WEIGHT`` (σ = 1/√w) for other columns, each falling back on the
     other.  Image the result with ``radioshear.imaging.image_visibilities(ms.visibilities,
@@ -152,7 +153,10 @@ def read_ms(path, *, data_column: str = "DATA", field_id: int = 0
     MeasurementSetError
         ``path`` is missing, is not a casacore table, lacks a needed column or subtable, has
         no rows for ``field_id``, mixes spectral windows, has no Stokes I, has every
-        visibility flagged, or cannot be read.
+        visibility flagged, or cannot be read; or its content is impossible: a channel
+        frequency (``CHAN_FREQ``) not positive and finite, a phase centre (``PHASE_DIR``)
+        not finite, or unflagged UVW all zero or all on one line (rows with a non-finite
+        UVW are flagged and dropped).
     """
     path = Path(path)
     if not path.exists():
@@ -251,15 +255,57 @@ def _read_tables(path: Path, data_column: str, field_id: int) -> dict:
                 ant1=ant1, ant2=ant2, time=time, interval=interval, sigma=sigma)
 
 
+def _check_setup(c: dict, path: Path, field_id: int) -> None:
+    """Refuse channel frequencies that are not positive and finite, and a phase centre that
+    is not a finite direction (FIELD ``PHASE_DIR``)."""
+    freq = c["freq"]
+    if freq.size == 0 or not np.all(np.isfinite(freq) & (freq > 0)):
+        bad = freq[~(np.isfinite(freq) & (freq > 0))]
+        raise MeasurementSetError(
+            f"{path}: SPECTRAL_WINDOW column CHAN_FREQ has {bad.size} of {freq.size} channel "
+            f"frequencies not positive and finite (e.g. {bad[:1].tolist() or 'none'}; "
+            "expected positive frequencies in Hz)")
+    phase_dir = c["phase_dir"].reshape(-1)
+    if phase_dir.size < 2 or not np.all(np.isfinite(phase_dir[:2])) or \
+            abs(float(phase_dir[1])) > 0.5 * np.pi + 1e-9:
+        raise MeasurementSetError(
+            f"{path}: FIELD column PHASE_DIR of field {field_id} is {phase_dir[:2].tolist()} "
+            "(expected a finite direction, RA and Dec in radians, |Dec| <= pi/2)")
+
+
+def _check_uvw(uvw: np.ndarray, path: Path, field_id: int) -> None:
+    """Refuse unflagged UVW (finite by now) that are all zero or all on one line through
+    the origin: they image to a flat or striped picture with a plausible noise RMS."""
+    uv = uvw[:, :2]
+    longest = float(np.max(np.hypot(uv[:, 0], uv[:, 1]))) if uv.size else 0.0
+    if not longest > 0:
+        raise MeasurementSetError(
+            f"{path}: MAIN column UVW of field {field_id} is zero in (u, v) on every unflagged "
+            "row (expected baselines in metres with non-zero length)")
+    s = np.linalg.svd(uv / longest, compute_uv=False)
+    if s.size < 2 or s[1] <= 1e-9 * s[0]:
+        raise MeasurementSetError(
+            f"{path}: MAIN column UVW of field {field_id} puts every unflagged baseline on "
+            "one line in the (u, v) plane (expected a two-dimensional uv coverage)")
+
+
 def _stokes_visibilities(c: dict, path: Path, data_column: str,
                          field_id: int) -> MeasurementSetVisibilities:
-    """Stokes I, flags applied, fully flagged rows dropped, as the record."""
+    """Stokes I, flags applied, fully flagged rows dropped, as the record.
+
+    Rows with a non-finite UVW are flagged (and so dropped); the channel frequencies, the
+    phase centre and the remaining UVW are checked (:func:`_check_setup`,
+    :func:`_check_uvw`)."""
+    _check_setup(c, path, field_id)
+    bad_uvw = ~np.all(np.isfinite(c["uvw"]), axis=1)
     flag = c["flag"] | ~(np.isfinite(c["sigma"]) & (c["sigma"] > 0)) | ~np.isfinite(c["data"])
+    flag |= bad_uvw[:, None, None]
     vis, flag, sigma = _stokes_i(c["data"], flag, c["sigma"], c["corr"], path)
     keep = ~np.all(flag, axis=1)
     if not np.any(keep):
         raise MeasurementSetError(f"{path}: every visibility of field {field_id} is flagged")
     uvw, vis, flag, sigma = c["uvw"][keep], vis[keep], flag[keep], sigma[keep]
+    _check_uvw(uvw, path, field_id)
     ant1, ant2 = c["ant1"][keep], c["ant2"][keep]
     time, interval = c["time"][keep], c["interval"][keep]
     vis = np.where(flag, 0.0, vis)

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import os
 import shutil
-import uuid
 from pathlib import Path
 
 import numpy as np
 from casacore import tables as ct
 
 from ...config import TelescopeConfig
-from ...errors import DataError, MeasurementSetError
+from ...errors import DataError, MeasurementSetError, OutputError
+from ..atomic import atomic_dir
 from ...observation.record import Observation
 from ...telescope import load_layout
 from .epoch import CORRELATIONS, STOKES, TELESCOPE_NAME, track_middle_mjd_s
@@ -236,8 +236,13 @@ def write_ms(path, obs: Observation, *, telescope: TelescopeConfig,
              overwrite: bool = False) -> Path:
     """Write an observation's visibilities as a Measurement Set v2 (Stokes I).
 
-    The MS is built in a hidden sibling directory and renamed into place at the end, so an
-    interrupted or failed write never leaves something at ``path`` that looks complete.
+    The MS is built in ``PATH.partial`` beside it and moved into place at the end
+    (:func:`radioshear.io.atomic.atomic_dir`), so a failed or interrupted write never
+    leaves something at ``path`` that looks complete, and the temporary is removed on every
+    exit path; one left by a killed run (also the hidden ``.NAME.tmp-*`` of older
+    versions) is removed by the next call.  Before casacore starts, the parent directory
+    must be writable and hold the MS's estimated size (casacore aborts the process when
+    the disk fills).
 
     Parameters
     ----------
@@ -263,6 +268,9 @@ def write_ms(path, obs: Observation, *, telescope: TelescopeConfig,
     MeasurementSetError
         ``path`` exists and ``overwrite`` is False, ``path`` is a directory that is not a
         casacore table (never replaced), or casacore could not write the MS.
+    OutputError
+        The parent directory is read-only, denied or short of space, or the disk fills
+        (one line naming ``path``).
     DataError
         ``obs`` has no visibilities, they do not match ``telescope``, or σ is not finite
         and positive.
@@ -286,41 +294,55 @@ def write_ms(path, obs: Observation, *, telescope: TelescopeConfig,
     t_mid = track_middle_mjd_s(obs.ra_rad, obs.dec_rad, telescope)
     times = t_mid + np.asarray(vis.time_s, np.float64)
 
-    tag = uuid.uuid4().hex[:8]
-    tmp = path.parent / f".{path.name}.tmp-{tag}"
-    old = path.parent / f".{path.name}.old-{tag}"
-    try:
+    _remove_stale_temporaries(path)
+    _check_room(path, nrow, nchan, ncorr)
+    with atomic_dir(path, overwrite=overwrite) as tmp:
         try:
             with ct.default_ms(str(tmp), _main_tabdesc(nchan, ncorr)) as ms:
                 _put_main(ms, obs, telescope, times, sigma_full)
             _put_subtables(str(tmp), obs, telescope, times, nchan, ncorr)
         except RuntimeError as exc:  # casacore reports its errors as RuntimeError
+            text = str(exc)
+            if any(s in text for s in ("No space", "Permission denied", "Read-only",
+                                       "Disk quota")):
+                raise OutputError(f"{path}: cannot write ({text.splitlines()[0]})") from None
             raise MeasurementSetError(f"{path}: casacore could not write the Measurement Set "
                                       f"({exc})") from None
-        _move_into_place(tmp, old, path)
-    finally:
-        for leftover in (tmp, old):
-            if leftover.is_dir() and not leftover.is_symlink():
-                shutil.rmtree(leftover, ignore_errors=True)
-            elif leftover.exists() or leftover.is_symlink():
-                leftover.unlink()
     return path
 
 
-def _move_into_place(tmp: Path, old: Path, path: Path) -> None:
-    """Swap the finished MS directory ``tmp`` onto ``path`` (a previous one goes to ``old``
-    first and comes back if the move fails).  :func:`radioshear.io.atomic.atomic_path`
-    renames a file or an empty target only; a Measurement Set replaces a directory."""
-    try:
-        if path.exists() or path.is_symlink():
-            os.replace(path, old)
-        try:
-            os.replace(tmp, path)
-        except OSError:
-            if old.exists():  # put the previous MS back
-                os.replace(old, path)
-            raise
-    except OSError as exc:
-        raise MeasurementSetError(f"{path}: cannot move the new Measurement Set into "
-                                  f"place ({exc})") from None
+#: Bytes per visibility and correlation (DATA complex64, FLAG, SIGMA_ and WEIGHT_SPECTRUM
+#: float32), per row (UVW, times, ids, WEIGHT/SIGMA, casacore's bookkeeping) and for the
+#: subtables and table files of a Measurement Set: :func:`_check_room`'s estimate.
+_BYTES_PER_VIS, _BYTES_PER_ROW, _BYTES_FIXED = 17, 160, 4 << 20
 
+
+def _check_room(path: Path, nrow: int, nchan: int, ncorr: int) -> None:
+    """Refuse, before casacore starts, a write that cannot succeed: casacore aborts the
+    process (no Python exception) when the disk fills under it."""
+    parent = path.parent
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise OutputError(f"{path}: cannot write (directory {parent} is read-only or "
+                          "permission denied)")
+    need = nrow * (nchan * ncorr * _BYTES_PER_VIS + _BYTES_PER_ROW) + _BYTES_FIXED
+    try:
+        free = shutil.disk_usage(parent).free
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+    if free < need:
+        raise OutputError(f"{path}: not enough free space (the Measurement Set needs about "
+                          f"{need / 1e6:.1f} MB, {free / 1e6:.1f} MB free in {parent})")
+
+
+def _remove_stale_temporaries(path: Path) -> None:
+    """Remove the hidden temporaries ``.NAME.tmp-XXXXXXXX`` / ``.NAME.old-XXXXXXXX`` that a
+    killed run of an older ``write_ms`` left beside ``path`` (:func:`atomic_dir` cleans up
+    its own ``NAME.partial``)."""
+    for pattern in (f".{path.name}.tmp-*", f".{path.name}.old-*"):
+        for p in path.parent.glob(pattern):
+            if len(p.name) == len(path.name) + 14 and p.is_dir() and not p.is_symlink():
+                try:
+                    shutil.rmtree(p)
+                except OSError as exc:
+                    raise OutputError(f"{p}: cannot remove a stale temporary Measurement Set "
+                                      f"({exc.strerror or exc})") from None
