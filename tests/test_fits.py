@@ -11,7 +11,7 @@ from astropy.wcs import WCS
 
 from radioshear.config import ImagingConfig, SimulationConfig, TelescopeConfig
 from radioshear.constants import ARCSEC_TO_RAD
-from radioshear.errors import DataError, DatasetError
+from radioshear.errors import DataError, OutputError
 from radioshear.io.fits import image_wcs, write_fits
 from radioshear.simulate import simulate_source
 
@@ -112,7 +112,7 @@ def test_without_true_image(obs, tmp_path):
 def test_overwrite(obs, written):
     prefix = written[0].parent / "src0"
     stamp = [p.stat().st_mtime_ns for p in written]
-    with pytest.raises(DatasetError, match="already exists") as err:
+    with pytest.raises(OutputError, match="already exists") as err:
         write_fits(prefix, obs)
     assert "src0-true.fits" in str(err.value)
     assert [p.stat().st_mtime_ns for p in written] == stamp
@@ -123,7 +123,7 @@ def test_overwrite(obs, written):
 
 
 def test_missing_directory(obs, tmp_path):
-    with pytest.raises(DatasetError, match="does not exist"):
+    with pytest.raises(OutputError, match="does not exist"):
         write_fits(tmp_path / "no" / "x", obs)
 
 

@@ -2,7 +2,9 @@ r"""FITS export of one observation's images with a celestial (SIN) WCS.
 
 :func:`write_fits` writes ``PREFIX-true.fits`` (the sky model, Jy/pixel, when the observation
 has one), ``PREFIX-dirty.fits`` (Jy/beam) and ``PREFIX-psf.fits`` (the central N×N of the
-PSF, peak 1), the names WSClean gives its dirty image and PSF.
+PSF, peak 1), the names WSClean gives its dirty image and PSF -- all of them or none.  A
+``PREFIX`` that is a directory (existing, or written with a trailing ``/``) gives
+``PREFIX/source-<id>-*.fits``.
 
 Orientation
 -----------
@@ -27,11 +29,11 @@ import numpy as np
 from astropy.io import fits
 from astropy.wcs import WCS
 
-from ..errors import DataError, DatasetError, OutputError
+from ..errors import DataError, OutputError
 from ..observation.record import Observation
 from .atomic import atomic_path
 
-__all__ = ["write_fits", "image_wcs", "SUFFIXES"]
+__all__ = ["write_fits", "output_prefix", "image_wcs", "SUFFIXES"]
 
 #: File name suffixes after ``PREFIX``, in the order :func:`write_fits` returns them.
 SUFFIXES = ("-true.fits", "-dirty.fits", "-psf.fits")
@@ -88,8 +90,26 @@ def _header(obs: Observation, n: int, bunit: str, what: str) -> fits.Header:
     return hdr
 
 
+def output_prefix(prefix, source_id: int) -> Path:
+    """The file prefix :func:`write_fits` uses for ``prefix``.
+
+    A ``prefix`` that names an existing directory, or ends with a path separator, is a
+    directory: the files go inside it as ``DIR/source-{source_id}-*.fits``.  Any other
+    ``prefix`` is used as it is (``out/src0`` gives ``out/src0-dirty.fits``, ...).
+    """
+    text = str(prefix)
+    if text.endswith(("/", "\\")) or Path(text).is_dir():
+        return Path(text) / f"source-{int(source_id)}"
+    return Path(text)
+
+
 def write_fits(prefix, obs: Observation, *, overwrite: bool = False) -> list[Path]:
     """Write an observation's images as FITS files named like WSClean's.
+
+    The files appear together or not at all: each is written whole to ``NAME.partial``
+    (:func:`radioshear.io.atomic.atomic_path`) and only when every one is written are they
+    renamed into place; on any failure the temporaries are removed and no new file is
+    left (a stale ``.partial`` of a killed run is removed by the next call).
 
     Parameters
     ----------
@@ -97,7 +117,9 @@ def write_fits(prefix, obs: Observation, *, overwrite: bool = False) -> list[Pat
         Files are ``{prefix}-true.fits`` (only when ``obs.true_image`` is not None, BUNIT
         ``JY/PIXEL``), ``{prefix}-dirty.fits`` (``JY/BEAM``) and ``{prefix}-psf.fits``
         (:attr:`Observation.psf_n`, N×N, peak 1 at the phase centre, ``JY/BEAM`` as WSClean
-        writes its PSF).  The parent directory must exist.
+        writes its PSF).  A ``prefix`` that is an existing directory or ends with ``/``
+        puts them inside it as ``source-{source_id}-*.fits`` (:func:`output_prefix`).  The
+        parent directory must exist.
     obs : Observation
         ``dirty`` (N, N) Jy/beam, ``psf`` (2N, 2N), ``true_image`` (N, N) Jy/pixel or None.
     overwrite : bool
@@ -110,13 +132,13 @@ def write_fits(prefix, obs: Observation, *, overwrite: bool = False) -> list[Pat
 
     Raises
     ------
-    DatasetError
-        A file exists and ``overwrite`` is False, the parent directory is missing, or a file
-        cannot be written.
+    OutputError
+        A file exists and ``overwrite`` is False, the directory is missing, or a file
+        cannot be written (disk full, read-only, permission denied); one line naming it.
     DataError
         The images have inconsistent shapes.
     """
-    prefix = Path(prefix)
+    prefix = output_prefix(prefix, obs.source_id)
     n = obs.image_size
     if obs.dirty.shape != (n, n) or obs.psf.shape != (2 * n, 2 * n):
         raise DataError(f"cannot write {prefix}-*.fits: dirty {obs.dirty.shape} and psf "
@@ -131,18 +153,45 @@ def write_fits(prefix, obs: Observation, *, overwrite: bool = False) -> list[Pat
     images.append((SUFFIXES[2], obs.psf_n, "JY/BEAM", "point spread function"))
     paths = [prefix.parent / f"{prefix.name}{suffix}" for suffix, *_ in images]
     if not prefix.parent.is_dir():
-        raise DatasetError(f"{paths[0]}: directory {prefix.parent} does not exist")
-    if not overwrite:
-        existing = [str(p) for p in paths if p.exists() or p.is_symlink()]
-        if existing:
-            raise DatasetError(f"{existing[0]}: already exists (pass overwrite=True to replace "
-                               "it)")
-    for path, (_, data, bunit, what) in zip(paths, images, strict=True):
-        hdu = fits.PrimaryHDU(data=np.ascontiguousarray(data, dtype=np.float64),
-                              header=_header(obs, n, bunit, what))
-        try:
-            with atomic_path(path) as tmp:
-                hdu.writeto(tmp)
-        except OutputError as exc:
-            raise DatasetError(f"{path}: cannot be written ({exc})") from None
+        raise OutputError(f"{paths[0]}: directory {prefix.parent} does not exist")
+    _refuse_existing(paths, overwrite)
+    hdus = [fits.PrimaryHDU(data=np.ascontiguousarray(data, dtype=np.float64),
+                            header=_header(obs, n, bunit, what))
+            for _, data, bunit, what in images]
+    _write_together(paths, hdus)
     return paths
+
+
+def _refuse_existing(paths: list[Path], overwrite: bool) -> None:
+    if overwrite:
+        return
+    existing = [p for p in paths if p.exists() or p.is_symlink()]
+    if not existing:
+        return
+    missing = [p.name for p in paths if p not in existing]
+    hint = (f"; {', '.join(missing)} missing: an incomplete set" if missing else "")
+    raise OutputError(f"{existing[0]}: already exists{hint} (pass overwrite=True to "
+                      "replace it)")
+
+
+def _write_together(paths: list[Path], hdus: list) -> None:
+    """Write every HDU to its path's temporary, then rename them all; on a failure remove
+    the temporaries and any file this call already renamed into place."""
+    import contextlib
+
+    before = {p: p.exists() or p.is_symlink() for p in paths}
+    try:
+        with contextlib.ExitStack() as stack:
+            tmps = [stack.enter_context(atomic_path(p)) for p in paths]
+            for path, tmp, hdu in zip(paths, tmps, hdus, strict=True):
+                try:
+                    hdu.writeto(tmp)
+                except OSError as exc:  # named here: atomic_path would name the last file
+                    raise OutputError(f"{path}: cannot write ({exc.strerror or exc})"
+                                      ) from None
+    except BaseException:
+        for p in paths:  # renames already done by this call (a later one failed)
+            if not before[p]:
+                with contextlib.suppress(OSError):
+                    p.unlink()
+        raise

@@ -11,9 +11,9 @@ from casacore import tables as ct
 
 from ...config import TelescopeConfig
 from ...errors import DataError, MeasurementSetError, OutputError
-from ..atomic import atomic_dir
 from ...observation.record import Observation
 from ...telescope import load_layout
+from ..atomic import atomic_dir
 from .epoch import CORRELATIONS, STOKES, TELESCOPE_NAME, track_middle_mjd_s
 
 __all__ = ["write_ms"]
