@@ -603,3 +603,53 @@ def test_mirror_average_makes_the_method_mirror_equivariant(tiny_set):
     assert np.abs(e).max() > 1e-3
     with pytest.raises(ConfigError, match="deepshape.mirror"):
         get_method("deepshape", mirror="yes")
+
+
+# --- validated domain (issue 13, case 10) -------------------------------------------------
+def _track_config(duration_h):
+    from radioshear.config import SimulationConfig, TelescopeConfig
+
+    return SimulationConfig(telescope=TelescopeConfig(hour_angle_start_h=-duration_h / 2,
+                                                      duration_h=duration_h))
+
+
+def test_a_4h_track_is_outside_the_shipped_models_domain(tmp_path):
+    """The shipped model was trained on 8 h tracks: a 4 h track's source is flagged
+    OUTSIDE_DOMAIN with its values unchanged; an 8 h source of the training kind is not."""
+    import shutil
+
+    from radioshear.methods import get_method
+    from radioshear.simulate import simulate_source
+
+    obs8, _ = simulate_source(3, 4242, _track_config(8.0))
+    obs4, _ = simulate_source(3, 4242, _track_config(4.0))
+    m = get_method("deepshape", device="cpu", rotations=1)
+    r8, r4 = m.measure_many([obs8, obs4])
+    assert r8.flag == 0 and r8.reason == "", r8
+    assert r4.flag == Flag.OUTSIDE_DOMAIN and r4.flag_name == "OUTSIDE_DOMAIN"
+    assert "sidelobe" in r4.reason and "\n" not in r4.reason
+    assert not r4.resolved
+    # the same weights without a recorded domain: nothing is checked, the same values
+    plain = tmp_path / "model"
+    shutil.copytree(SHIPPED_MODEL, plain)
+    man = json.loads((plain / "manifest.json").read_text())
+    del man["domain"]
+    (plain / "manifest.json").write_text(json.dumps(man))
+    u8, u4 = get_method("deepshape", model=str(plain), device="cpu",
+                        rotations=1).measure_many([obs8, obs4])  # the same batch: same bits
+    assert u4.flag == 0 and (u4.e1, u4.e2, u4.weight) == (r4.e1, r4.e2, r4.weight)
+    assert (u8.e1, u8.e2) == (r8.e1, r8.e2)
+
+
+def test_shipped_domain_matches_the_training_configuration():
+    """The manifest's domain is the training configuration's (recomputed at two
+    declinations), recorded for the shipped weights."""
+    from radioshear.methods import get_method
+    from radioshear.methods.domain import psf_reference
+
+    dom = get_method("deepshape").domain
+    assert dom.trained and dom.declination_deg == (-60.0, 0.0) and dom.image_size == 128
+    again = psf_reference(_track_config(8.0), [-60.0, -30.0])
+    for k in ("sidelobe_rms", "size_arcsec", "ellipticity"):
+        assert getattr(again, k)[0] == pytest.approx(getattr(dom.psf, k)[0], rel=1e-9)
+        assert getattr(again, k)[1] == pytest.approx(getattr(dom.psf, k)[6], rel=1e-9)

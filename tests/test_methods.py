@@ -149,7 +149,9 @@ def test_noise_free_recovery(name, psf2, request):
 
 
 @pytest.mark.parametrize("name", METHODS)
-def test_rotation_by_90_degrees_flips_the_ellipticity(name, psf2):
+def test_rotation_by_90_degrees_flips_the_ellipticity(name, psf2, request):
+    if name in TRAINED_ON_SURVEY_PSF:  # psf2 lies outside its domain: OUTSIDE_DOMAIN
+        psf2 = request.getfixturevalue("survey_psf2")
     m = get_method(name, **OPTIONS.get(name, {}))
     rng = np.random.default_rng(4)
     base = _obs(_galaxy(G), psf2, noise=1e-6, rng=rng)
@@ -300,3 +302,39 @@ def test_shape_metrics_against_numpy():
     assert m["pearson"][1] == pytest.approx(np.corrcoef(e[ok, 1], t[ok, 1])[0, 1])
     assert m["resolved_fraction"] == pytest.approx(0.98)
     assert m["time_per_source_s"] == pytest.approx(0.1)
+
+
+# --- validated domains (issue 13, case 10) -----------------------------------------------
+
+def test_direct_methods_have_no_trained_domain():
+    from radioshear.methods.domain import NO_DOMAIN
+
+    for name in ("moments", "lensfit"):
+        assert method_class(name).domain is NO_DOMAIN and not NO_DOMAIN.trained
+    assert get_method("supercals", population="none").domain.trained is False
+
+
+def test_supercals_flags_a_calibration_made_for_another_population(tmp_path, survey_psf2):
+    import json
+
+    from radioshear.errors import Flag
+    from radioshear.methods.supercals import DEFAULT_CALIBRATION, load_calibration
+
+    obs = _obs(_galaxy(G, flux=1e-4), survey_psf2, noise=2e-6, rng=np.random.default_rng(3))
+    shipped = get_method("supercals")
+    assert shipped.domain.trained and shipped.domain.psf is not None
+    ok = shipped.measure(obs)
+    assert ok.flag == 0, (ok.flag_name, ok.reason)
+    cal = load_calibration("default")
+    bright = json.loads(json.dumps(cal))
+    bright["dataset_config"]["population"].update(flux_min_ujy=2000.0, flux_max_ujy=8000.0)
+    path = tmp_path / "bright.json"
+    path.write_text(json.dumps(bright))
+    res = get_method("supercals", population=str(path)).measure(obs)
+    assert res.flag == Flag.OUTSIDE_DOMAIN and "measured flux" in res.reason
+    assert (res.e1, res.e2, res.weight) == (ok.e1, ok.e2, ok.weight)  # values unchanged
+    assert DEFAULT_CALIBRATION.endswith(".json")
+    # the shipped calibration on a 1 h track's PSF: outside (m, c were fitted on 8 h tracks)
+    short = get_method("supercals").measure(_obs(_galaxy(G), _track_psf(1.0, 600.0),
+                                                 noise=2e-6, rng=np.random.default_rng(3)))
+    assert short.flag & Flag.OUTSIDE_DOMAIN and "PSF" in short.reason

@@ -18,8 +18,9 @@ import time
 import numpy as np
 
 from ..errors import Flag
+from .domain import NO_DOMAIN, Domain
 
-__all__ = ["ShapeResult", "ShapeMethod", "flag_names"]
+__all__ = ["ShapeResult", "ShapeMethod", "flag_names", "Domain"]
 
 log = logging.getLogger(__name__)
 
@@ -52,6 +53,9 @@ class ShapeResult:
         Wall time the measurement took.
     extra : dict
         Method-specific diagnostics (floats), e.g. measured size or flux.
+    reason : str
+        Why a flag was set, in one line, where the method says (e.g. why the observation
+        lies outside the method's validated domain); "" otherwise.
     """
 
     e1: float
@@ -62,6 +66,7 @@ class ShapeResult:
     flag: int = 0
     seconds: float = 0.0
     extra: dict = dataclasses.field(default_factory=dict)
+    reason: str = ""
 
     @property
     def flag_name(self) -> str:
@@ -86,12 +91,18 @@ class ShapeMethod:
         Registry name.
     needs_visibilities : bool
         The method reads ``observation.visibilities`` (the harness then provides them).
+    domain : Domain
+        Where the method is validated (:mod:`radioshear.methods.domain`); every result of
+        an observation outside it gets :attr:`Flag.OUTSIDE_DOMAIN` and a ``reason``, its
+        values unchanged.  :data:`~radioshear.methods.domain.NO_DOMAIN` (the default):
+        a direct measurement with nothing to check.
     """
 
     name = "base"
     needs_visibilities = False
     #: How many observations :meth:`measure_many` profits from at once (1: no batching).
     batch_size = 1
+    domain: Domain = NO_DOMAIN
 
     def measure(self, obs) -> ShapeResult:
         """Measure one source; never raises for a bad source, returns a flagged result."""
@@ -104,9 +115,29 @@ class ShapeMethod:
             res = self._measure(obs)
         except Exception as exc:  # noqa: BLE001 - a failed fit is a flagged row
             log.debug("%s: source %s failed: %s", self.name, obs.source_id, exc)
-            return ShapeResult.failed(Flag.MEASUREMENT_FAILED,
-                                      seconds=time.perf_counter() - t0)
-        return self._finish(res, time.perf_counter() - t0)
+            return self._in_domain(ShapeResult.failed(Flag.MEASUREMENT_FAILED,
+                                                      seconds=time.perf_counter() - t0), obs)
+        return self._in_domain(self._finish(res, time.perf_counter() - t0), obs)
+
+    def _domain_problem(self, obs, res: ShapeResult) -> str | None:
+        """Why ``obs`` lies outside :attr:`domain` (None: inside, or nothing to check);
+        a method whose domain includes what it measures (SuperCALS' flux) overrides it."""
+        return self.domain.problem(obs)
+
+    def _in_domain(self, res: ShapeResult, obs) -> ShapeResult:
+        """``res``, with :attr:`Flag.OUTSIDE_DOMAIN` and the reason added when ``obs`` lies
+        outside :attr:`domain`.  No value of ``res`` changes (not even the weight): a
+        flagged row simply stops counting as resolved."""
+        if not self.domain.trained:
+            return res
+        reason = self._domain_problem(obs, res)
+        if reason is None:
+            return res
+        log.debug("%s: source %s outside the validated domain: %s", self.name,
+                  getattr(obs, "source_id", "?"), reason)
+        text = f"outside the validated domain: {reason}"
+        return dataclasses.replace(res, flag=int(res.flag) | int(Flag.OUTSIDE_DOMAIN),
+                                   reason=f"{res.reason}; {text}" if res.reason else text)
 
     @staticmethod
     def _finish(res: ShapeResult, seconds: float) -> ShapeResult:

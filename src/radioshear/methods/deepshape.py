@@ -27,7 +27,14 @@ training set, recorded with the model) is normalised as if its noise were
 Flags: ``BAD_INPUT`` when the image size or pixel scale differs from the model's training
 set or σ is not positive; ``NO_SIGNAL`` when the dirty image does not reach
 :data:`DETECTION_SNR` σ in the central support (or the reconstruction has no positive
-pixel).
+pixel); ``OUTSIDE_DOMAIN`` (values kept) when the observation lies outside the model's
+validated domain (:attr:`DeepShape.domain`, from the ``"domain"`` key of the model's
+``manifest.json``: the training declinations, and the training PSFs' main-lobe size and
+ellipticity and sidelobe RMS at the observation's declination,
+:mod:`radioshear.methods.domain`).  A 4 h track's PSF has sidelobes 30-35 % above the
+8 h training track's and is flagged; so is a PSF of another array, weighting or pixel
+scale.  The noise level is not part of the domain: the networks see the image in units of
+σ, and the SNR range is enforced by ``NO_SIGNAL`` below and ``max_peak_snr`` above.
 """
 
 from __future__ import annotations
@@ -42,6 +49,7 @@ import numpy as np
 from ..conventions import d4_g_signs
 from ..errors import ConfigError, Flag
 from .base import ShapeMethod, ShapeResult
+from .domain import Domain, PSFReference
 from .registry import register
 
 __all__ = ["DeepShape"]
@@ -64,6 +72,38 @@ def _load_model(model, device, model_id):
     from ..learn.modeldir import DeepShapeModel
 
     return DeepShapeModel(model, device)
+
+
+@functools.lru_cache(maxsize=4)
+def _load_domain(model, model_id) -> Domain:
+    """The validated domain recorded in a model directory's ``manifest.json`` (key
+    ``"domain"``, :func:`radioshear.methods.domain.record_deepshape_domain`); an unknown
+    domain (nothing to check) when it records none, or one made for other weights."""
+    import json
+    from pathlib import Path
+
+    from ..learn.modeldir import SHIPPED_MODEL, file_sha
+
+    d = Path(model) if model else SHIPPED_MODEL
+    try:
+        rec = json.loads((d / "manifest.json").read_text("utf-8")).get("domain")
+    except (OSError, ValueError, AttributeError):
+        rec = None
+    if rec:
+        stale = [c for c, sha in rec.get("weights", {}).items()
+                 if not (d / f"{c}.pt").is_file() or file_sha(d / f"{c}.pt") != sha]
+        if not stale:
+            return Domain(trained=True, description=rec.get("description", ""),
+                          image_size=rec.get("image_size"),
+                          pixel_scale_arcsec=rec.get("pixel_scale_arcsec"),
+                          declination_deg=tuple(rec["declination_deg"]),
+                          psf=PSFReference.from_dict(rec["psf"]),
+                          peak_snr=tuple(rec.get("peak_snr") or ()) or None)
+        log.warning("deepshape: model %s: the domain in manifest.json was recorded for other "
+                    "weights (%s); results are not checked against a domain", d,
+                    ", ".join(stale))
+    return Domain(trained=True, description=f"unknown: {d}/manifest.json records no "
+                  "domain for these weights (python -m radioshear.methods.domain MODEL)")
 
 
 @register("deepshape")
@@ -118,6 +158,11 @@ class DeepShape(ShapeMethod):
         self._model = None
 
     @property
+    def domain(self) -> Domain:
+        """Where the model is validated (module docstring; no torch needed)."""
+        return _load_domain(self.options["model"], self.options["model_id"])
+
+    @property
     def model(self):
         if self._model is None:
             if self._threads:
@@ -170,7 +215,7 @@ class DeepShape(ShapeMethod):
                 res = [ShapeResult.failed(Flag.MEASUREMENT_FAILED)] * len(idx)
             dt = (time.perf_counter() - t0) / len(idx)
             for k, r in zip(idx, res, strict=True):
-                out[k] = self._finish(r, dt)
+                out[k] = self._in_domain(self._finish(r, dt), observations[k])
         return out
 
     def _sigma_eff(self, obs) -> float:

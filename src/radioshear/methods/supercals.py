@@ -21,6 +21,18 @@ Population level
     (:func:`fit_population_calibration`), stored as a small versioned JSON file with the
     command that made it.  The shipped file is ``methods/data/supercals_population.json``.
 
+Domain
+    The population calibration holds for data like its calibration set: its
+    ``dataset_config`` gives the :attr:`SuperCALS.domain` (:func:`calibration_domain`):
+    image size and pixel scale, the population's declination range, the flux range
+    (the source's measured CLEAN flux must lie within a factor 2 of
+    ``[flux_min_ujy, flux_max_ujy]``: measured/true flux is 0.80-1.01 on the reference
+    Table 1 set), and the PSF statistics of its telescope and imaging (a ``psf_reference``
+    key in the file, or the reference shipped with DeepShape when the configurations
+    agree, :func:`radioshear.methods.domain.shipped_psf_reference`).  A result outside it
+    is flagged ``OUTSIDE_DOMAIN``, its values kept.  Without a population calibration
+    (``population="none"``) nothing is trained and nothing is checked.
+
 Model galaxies are elliptical Gaussians (as in SuperCALS), sheared with reduced shear g
 (radioshear's ε, :mod:`radioshear.conventions`), convolved analytically with the beam.
 """
@@ -38,11 +50,12 @@ from ..conventions import shear_matrix
 from ..deconvolution import MSClean, MSCleanConfig
 from ..errors import ConfigError, Flag
 from .base import ShapeMethod, ShapeResult
+from .domain import Domain, PSFReference, shipped_psf_reference
 from .moments import SHAPE_NOISE, _stamp, hsm_shape
 from .registry import register
 
 __all__ = ["SuperCALS", "INJECTION_GRID", "fit_population_calibration",
-           "DEFAULT_CALIBRATION"]
+           "DEFAULT_CALIBRATION", "calibration_domain"]
 
 #: The reference's injection grid per component.
 INJECTION_GRID = (0.0, 0.1375, -0.1375, 0.275, -0.275, 0.4125, -0.4125, 0.55, -0.55)
@@ -98,6 +111,36 @@ def load_calibration(spec) -> dict | None:
     return data
 
 
+#: Measured fluxes within this factor of the calibration population's range are inside
+#: the domain.
+FLUX_MARGIN = 2.0
+
+
+def calibration_domain(calibration: dict | None, spec=None) -> Domain:
+    """The :class:`~radioshear.methods.domain.Domain` of a population calibration (module
+    docstring, *Domain*); ``spec`` names it in the description."""
+    if calibration is None:
+        return Domain(trained=False, description="no population calibration: the "
+                      "source-level calibration alone, nothing trained")
+    cfg = calibration.get("dataset_config")
+    if not isinstance(cfg, dict):
+        return Domain(trained=True, description=f"unknown: population calibration {spec} "
+                      "records no dataset_config")
+    img, pop = cfg.get("imaging") or {}, cfg.get("population") or {}
+    psf = calibration.get("psf_reference")
+    psf = PSFReference.from_dict(psf) if isinstance(psf, dict) else shipped_psf_reference(cfg)
+    dec = (pop.get("dec_min_deg"), pop.get("dec_max_deg"))
+    flux = (pop.get("flux_min_ujy"), pop.get("flux_max_ujy"))
+    return Domain(
+        trained=True, description=f"population calibration {spec}: its calibration set "
+        f"(seed {calibration.get('dataset_seed')}, {calibration.get('n')} sources)",
+        image_size=img.get("image_size"), pixel_scale_arcsec=img.get("pixel_scale_arcsec"),
+        declination_deg=None if None in dec else tuple(float(d) for d in dec),
+        psf=psf,
+        flux_jy=None if None in flux else (float(flux[0]) * 1e-6 / FLUX_MARGIN,
+                                           float(flux[1]) * 1e-6 * FLUX_MARGIN))
+
+
 @register("supercals")
 class SuperCALS(ShapeMethod):
     """SuperCALS shape measurement (see module docstring).
@@ -133,6 +176,7 @@ class SuperCALS(ShapeMethod):
         if self.calibration is not None:
             self.options["population_m"] = list(self.calibration["m"])
             self.options["population_c"] = list(self.calibration["c"])
+        self.domain = calibration_domain(self.calibration, population)
 
     def source_level(self, obs) -> dict:
         """Steps 1-4 of the source-level calibration; returns a dict of diagnostics.
@@ -173,6 +217,11 @@ class SuperCALS(ShapeMethod):
             out["e_src"] = (e1 - b[0], e2 - b[1])
             out["coef"] = coef
         return out
+
+    def _domain_problem(self, obs, res: ShapeResult) -> str | None:
+        """The calibration's domain, with the source's measured CLEAN flux."""
+        flux = res.extra.get("flux_jy")
+        return self.domain.problem(obs, flux_jy=None if flux is None else float(flux))
 
     def _measure(self, obs) -> ShapeResult:
         import galsim
