@@ -254,3 +254,26 @@ def test_fits_directory_prefix(sim, tmp_path):
             "source-7-true.fits", "source-7-dirty.fits", "source-7-psf.fits"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
     assert output_prefix(tmp_path / "src0", 3) == tmp_path / "src0"
+
+
+def test_atomic_dir_puts_the_previous_directory_back_when_the_move_fails(tmp_path,
+                                                                          monkeypatch):
+    import radioshear.io.atomic as atomic
+
+    target = tmp_path / "out.d"
+    target.mkdir()
+    (target / "previous").write_text("p")
+    real, calls = os.replace, []
+
+    def second_fails(src, dst):
+        calls.append((src, dst))
+        if len(calls) == 2:
+            raise OSError(30, "Read-only file system")
+        return real(src, dst)
+
+    monkeypatch.setattr(atomic.os, "replace", second_fails)
+    with pytest.raises(OutputError, match="out.d: cannot write .Read-only"), \
+            atomic_dir(target, overwrite=True) as tmp:
+        tmp.mkdir()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.d"]
+    assert (target / "previous").read_text() == "p"

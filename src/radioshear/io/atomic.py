@@ -134,8 +134,10 @@ def remove_stale_partials(folder) -> list[Path]:
     return stale
 
 
-#: Suffix of the previous directory while :func:`atomic_dir` swaps a new one into place.
-OLD_SUFFIX = ".old" + PARTIAL_SUFFIX
+#: Suffix of the previous directory while :func:`atomic_dir` swaps a new one into place:
+#: not :data:`PARTIAL_SUFFIX`, so that :func:`remove_stale_partials` never deletes the
+#: only complete copy (a swap cut short is undone by the next :func:`atomic_dir` call).
+OLD_SUFFIX = ".radioshear-old"
 
 
 def _as_output_error(path: Path, exc: OSError) -> OutputError:

@@ -10,6 +10,12 @@ visibilities of one back (or of any MS with Stokes I, XX+YY or RR+LL correlation
 
 Modules: :mod:`.epoch` (constants, the track's UTC), :mod:`.write`, :mod:`.read`.
 
+:func:`read_ms` refuses content that cannot be imaged (channel frequencies not positive
+and finite, a non-finite phase centre, UVW all zero or on one line; rows with a non-finite
+UVW are dropped as flagged); :func:`write_ms` writes through
+:func:`radioshear.io.atomic.atomic_dir`, so an MS is complete or absent and no temporary
+outlives a run (``docs/guarantees.md``).
+
 What is written
 ---------------
 * MAIN: ``UVW`` (metres, the simulator's ``r[ANTENNA2] - r[ANTENNA1]`` projected, see
