@@ -277,3 +277,52 @@ def test_atomic_dir_puts_the_previous_directory_back_when_the_move_fails(tmp_pat
         tmp.mkdir()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.d"]
     assert (target / "previous").read_text() == "p"
+
+
+_DENIED_SCRIPT = """
+import sys
+import numpy as np
+from radioshear.errors import OutputError
+from radioshear.io.atomic import atomic_dir
+from radioshear.io.fits import write_fits
+from radioshear.observation import Observation
+d = sys.argv[1]
+obs = Observation(source_id=0, dirty=np.zeros((8, 8)), psf=np.zeros((16, 16)),
+                  pixel_scale_arcsec=0.1, ra_rad=0.0, dec_rad=-0.5, noise_rms=1.0)
+for what in ("fits", "dir"):
+    try:
+        if what == "fits":
+            write_fits(d + "/x", obs)
+        else:
+            with atomic_dir(d + "/y.ms") as tmp:
+                tmp.mkdir()
+    except OutputError as exc:
+        print(what, "OutputError", str(exc))
+"""
+
+
+def test_permission_denied_is_one_line_output_error(tmp_path):
+    """As root, with the capabilities that bypass permissions dropped (issue 13's recipe);
+    as another user, directly."""
+    import sys
+
+    d = tmp_path / "ro"
+    d.mkdir()
+    d.chmod(0o500)
+    cmd = [sys.executable, "-c", _DENIED_SCRIPT, str(d)]
+    if os.geteuid() == 0:
+        if shutil.which("setpriv") is None:
+            pytest.skip("root without setpriv cannot be denied permission")
+        cmd = ["setpriv", "--bounding-set", "-dac_override,-dac_read_search,-fowner", "--",
+               *cmd]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    try:
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
+    finally:
+        d.chmod(0o700)
+    lines = out.stdout.splitlines()
+    assert out.returncode == 0, out.stderr
+    assert len(lines) == 2, out
+    assert lines[0].startswith(f"fits OutputError {d}/x-dirty.fits: cannot write (Permission")
+    assert lines[1].startswith(f"dir OutputError {d}/y.ms: cannot write (Permission")
+    assert list(d.iterdir()) == []
