@@ -8,7 +8,10 @@ tasks whose output exists.
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
+
+from .threads import pinned_threads
 
 __all__ = ["run_tasks", "local_worker_environ"]
 
@@ -28,6 +31,8 @@ def local_worker_environ():
     import dask
     import distributed  # noqa: F401 - registers the distributed.* config
 
+    from .threads import WORKER_ENV
+
     name = "MALLOC_TRIM_THRESHOLD_"
     default = dask.config.get(f"distributed.nanny.pre-spawn-environ.{name}", default=None)
     saved = os.environ.get(name)
@@ -35,7 +40,18 @@ def local_worker_environ():
         del os.environ[name]
     try:
         # None unsets a variable (distributed.nanny._get_env_variables)
-        with dask.config.set({f"distributed.nanny.pre-spawn-environ.{name}": None}):
+        # workers: one BLAS/OpenMP thread (radioshear.pipeline.threads), and Dask's own
+        # INFO lines only with --verbose (the workers read their levels from the config)
+        env = {f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in WORKER_ENV.items()}
+        quiet = {}
+        if _silence_level() > logging.INFO:
+            levels = dict(dask.config.get("logging", default={}) or {})
+            levels.update({k: "warning" for k in (
+                "distributed", "distributed.nanny", "distributed.scheduler",
+                "distributed.worker", "distributed.core", "distributed.http.proxy")})
+            quiet = {"logging": levels}
+        with dask.config.set({f"distributed.nanny.pre-spawn-environ.{name}": None, **env,
+                              **quiet}):
             yield
     finally:
         if saved is not None:
@@ -61,11 +77,14 @@ def run_tasks(fn, tasks, *, workers: int = 1, scheduler: str | None = None,
         if scheduler is None and workers == 1:
             results = []
             for t in tasks:
-                results.append(fn(*t))
+                results.append(_pinned_call(fn, *t))
                 bar.update()
             return results
         from distributed import Client, LocalCluster, as_completed
 
+        dlog = logging.getLogger("distributed")
+        saved_level = dlog.level
+        dlog.setLevel(max(saved_level, _silence_level()))
         cluster = None
         if scheduler is not None:
             client = Client(scheduler)
@@ -74,10 +93,11 @@ def run_tasks(fn, tasks, *, workers: int = 1, scheduler: str | None = None,
             # clusters on one machine never collide on 8787
             with local_worker_environ():
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
-                                       processes=True, dashboard_address=":0")
+                                       processes=True, dashboard_address=":0",
+                                       silence_logs=_silence_level())
             client = Client(cluster)
         try:
-            futures = [client.submit(fn, *t, pure=False) for t in tasks]
+            futures = [client.submit(_pinned_call, fn, *t, pure=False) for t in tasks]
             index = {f.key: i for i, f in enumerate(futures)}
             results = [None] * len(futures)
             for fut in as_completed(futures):
@@ -88,5 +108,19 @@ def run_tasks(fn, tasks, *, workers: int = 1, scheduler: str | None = None,
             client.close()
             if cluster is not None:
                 cluster.close()
+            dlog.setLevel(saved_level)
     finally:
         bar.close()
+
+
+def _silence_level() -> int:
+    """Dask's log level for a local cluster: INFO only when this process logs INFO (the
+    root logger's level: importing ``distributed`` resets its own logger to INFO)."""
+    return logging.INFO if logging.getLogger().getEffectiveLevel() <= logging.INFO \
+        else logging.WARNING
+
+
+def _pinned_call(fn, *args):
+    """``fn(*args)`` with one BLAS/OpenMP thread (:func:`pinned_threads`)."""
+    with pinned_threads(1):
+        return fn(*args)
