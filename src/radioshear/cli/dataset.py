@@ -36,6 +36,8 @@ def add_parsers(sub) -> None:
 
     i = command(sub, "info", _info, help="summarise a dataset")
     i.add_argument("data")
+    i.add_argument("--verify", action="store_true",
+                   help="check every shard and the catalogue against their checksums")
 
     e = command(sub, "export-ms", _export_ms, help="write one source as a Measurement Set")
     _source_args(e)
@@ -116,6 +118,10 @@ def _info(a) -> int:
     import numpy as np
 
     ds = _dataset(a.data)
+    if a.verify:
+        n_files = ds.verify()
+        print(f"dataset {ds.root}: verified ({n_files} files: checksums, sources, finite "
+              "values)")
     cat = ds.catalogue()
     cfg = ds.config
     print(f"dataset {ds.root}: {ds.n_sources} sources, seed {ds.seed}, shards of "

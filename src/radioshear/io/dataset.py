@@ -28,7 +28,11 @@ stores them in the shard instead, for small sets that must travel without radios
 Integrity.  Every file is written atomically (:mod:`radioshear.io.atomic`), and
 ``manifest.json`` says ``"complete": true`` only after every shard exists, so an
 interrupted run never leaves anything that looks complete; re-running the same command
-resumes, skipping finished shards.
+resumes, skipping finished shards.  A complete manifest records the sha256 of every shard
+and of ``catalogue.fits`` (``"checksums"``); a shard is verified against it (and its own
+``first``/``count`` against the manifest's shard size) when first opened, and a
+regenerated observation against the stored dirty image and noise RMS
+(:mod:`radioshear.io.integrity`).  The shard writer refuses non-finite images.
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ import numpy as np
 
 from ..errors import DatasetError
 from .atomic import atomic_path, write_json
+from .integrity import check_manifest, check_regenerated, sha256_file
 
 __all__ = ["Dataset", "DatasetWriter", "CATALOGUE_DTYPE", "FORMAT_NAME", "FORMAT_VERSION",
            "dataset_manifest", "write_manifest", "shard_ok", "write_catalogue_fits"]
@@ -100,9 +105,16 @@ class DatasetWriter:
 
     def write_shard(self, k: int, first: int, observations, rows, *,
                     store_visibilities: bool) -> Path:
-        """Write shard ``k`` atomically (:func:`radioshear.io.atomic.atomic_path`)."""
+        """Write shard ``k`` atomically (:func:`radioshear.io.atomic.atomic_path`).
+
+        Raises
+        ------
+        DatasetError
+            A dirty image, PSF, true image or noise RMS is not finite (nothing is written).
+        """
         import h5py
 
+        _check_finite(self.root, first, observations)
         shards = self.root / "shards"
         shards.mkdir(parents=True, exist_ok=True)
         final = shards / _shard_name(k)
@@ -129,6 +141,16 @@ class DatasetWriter:
                             gi.create_dataset(name, data=value, track_times=False)
             f.attrs["complete"] = True
         return final
+
+
+def _check_finite(root, first: int, observations) -> None:
+    for i, o in enumerate(observations, start=first):
+        for name, value in (("dirty image", o.dirty), ("PSF", o.psf),
+                            ("true image", o.true_image), ("noise RMS", o.noise_rms)):
+            if value is not None and not np.all(np.isfinite(value)):
+                raise DatasetError(f"dataset {root}: source {i}: the {name} is not finite "
+                                   "(the configuration's values overflow; see "
+                                   "docs/simulator.md)")
 
 
 class Dataset:
@@ -161,6 +183,8 @@ class Dataset:
         except (OSError, ValueError) as exc:
             raise DatasetError(f"dataset {self.root}: manifest.json is unreadable ({exc})") \
                 from None
+        if not isinstance(self.manifest, dict):
+            check_manifest(self.manifest, self.root)
         if self.manifest.get("format") != FORMAT_NAME:
             raise DatasetError(f"dataset {self.root}: manifest format "
                                f"{self.manifest.get('format')!r}, expected {FORMAT_NAME!r}")
@@ -168,6 +192,9 @@ class Dataset:
             raise DatasetError(f"dataset {self.root}: format version "
                                f"{self.manifest.get('version')!r}, this radioshear reads "
                                f"{FORMAT_VERSION}")
+        check_manifest(self.manifest, self.root)
+        self._config = self._parse_config()
+        self._verified: set[str] = set()
         if require_complete and not self.manifest.get("complete"):
             raise DatasetError(f"dataset {self.root}: incomplete (the run that wrote it did "
                                "not finish); run the same `radioshear simulate` to resume")
@@ -192,10 +219,39 @@ class Dataset:
 
     @property
     def config(self):
-        from ..config import SimulationConfig
+        """The :class:`~radioshear.config.SimulationConfig` the dataset was made with."""
+        return self._config
 
-        return SimulationConfig.from_dict(self.manifest["config"],
-                                          source=str(self.root / "manifest.json"))
+    def _parse_config(self):
+        from ..config import SimulationConfig
+        from ..errors import ConfigError
+
+        where = self.root / "manifest.json"
+        try:
+            return SimulationConfig.from_dict(self.manifest["config"], source=str(where))
+        except ConfigError as exc:
+            raise DatasetError(f"dataset {self.root}: {where}: config: {exc}") from None
+
+    @property
+    def checksums(self) -> dict:
+        """``{file name relative to the root: sha256}`` of a complete dataset (else {})."""
+        return dict(self.manifest.get("checksums") or {})
+
+    @property
+    def identity(self) -> str:
+        """sha256 (hex) of what fixes every source bit for bit: the format, version, seed,
+        imaging path and configuration of the manifest (not its size or shard size)."""
+        import hashlib
+
+        doc = {k: self.manifest.get(k) for k in ("format", "version", "seed", "path", "config")}
+        text = json.dumps(doc, sort_keys=True, default=str)
+        return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+    def rows_digest(self, indices) -> str:
+        """sha256 (hex) of the catalogue rows of ``indices`` (what a result was made of)."""
+        import hashlib
+
+        return hashlib.sha256(self.catalogue()[np.asarray(indices, int)].tobytes()).hexdigest()
 
     def __len__(self) -> int:
         return self.n_sources
@@ -208,14 +264,27 @@ class Dataset:
             raise DatasetError(f"dataset {self.root}: source {i} out of range "
                                f"[0, {self.n_sources})")
         k, j = divmod(i, self.shard_size)
-        path = self.shard_path(k)
-        if not path.is_file():
-            raise DatasetError(f"dataset {self.root}: shard {path.name} is missing")
-        return path, j
+        return self.shard_path(k), j
+
+    def _missing(self, path: Path) -> DatasetError:
+        return DatasetError(f"dataset {self.root}: shard {path.name} is missing (manifest.json "
+                            f"says n_sources = {self.n_sources}, shard_size = "
+                            f"{self.shard_size})")
 
     def _open(self, path: Path):
+        """Open shard ``path`` (checksum verified on first use, ``first``/``count``
+        checked against the manifest)."""
         import h5py
 
+        if not path.is_file():
+            raise self._missing(path)
+        name = f"shards/{path.name}"
+        if name not in self._verified:
+            want = self.checksums.get(name)
+            if want is not None and sha256_file(path) != want:
+                raise DatasetError(f"dataset {self.root}: shard {path.name} fails its "
+                                   "checksum (damaged or edited); rerun the `radioshear "
+                                   "simulate` that made it to repair it")
         try:
             f = h5py.File(path, "r")
         except OSError as exc:
@@ -224,6 +293,19 @@ class Dataset:
         if not f.attrs.get("complete", False):
             f.close()
             raise DatasetError(f"dataset {self.root}: shard {path.name} is incomplete")
+        k = int(path.stem.split("-")[-1])
+        first = k * self.shard_size
+        count = min(self.shard_size, self.n_sources - first)
+        try:
+            have = (int(f.attrs["first"]), int(f.attrs["count"]), int(f["dirty"].shape[0]))
+        except (KeyError, OSError, ValueError, TypeError):
+            have = None
+        if have != (first, count, count):
+            f.close()
+            raise DatasetError(f"dataset {self.root}: shard {path.name} holds sources "
+                               f"{have and (have[0], have[1])} (first, count), manifest.json "
+                               f"(n_sources, shard_size) expects ({first}, {count})")
+        self._verified.add(name)
         return f
 
     # -- data ------------------------------------------------------------------------------
@@ -233,10 +315,7 @@ class Dataset:
             n_shards = -(-self.n_sources // self.shard_size)
             parts = []
             for k in range(n_shards):
-                path = self.shard_path(k)
-                if not path.is_file():
-                    raise DatasetError(f"dataset {self.root}: shard {path.name} is missing")
-                with self._open(path) as f:
+                with self._open(self.shard_path(k)) as f:
                     parts.append(self._read(f, "catalogue", k))
             self._cat = np.concatenate(parts)
         return self._cat
@@ -293,7 +372,38 @@ class Dataset:
         cat = self.catalogue()[i]
         obs, _ = simulate_source(i, self.seed, self.config, path=self.manifest["path"],
                                  keep_visibilities=True, seed=int(cat["seed"]))
+        path, j = self._locate(i)
+        with self._open(path) as f:
+            dirty = self._read(f, "dirty", i // self.shard_size, j)
+        check_regenerated(self.root, i, obs, dirty, cat["noise_rms"])
         return obs
+
+    def verify(self) -> int:
+        """Check the whole dataset: manifest, every shard (checksum, first/count, readable
+        arrays, finite values) and ``catalogue.fits``; returns the number of files checked.
+
+        Raises
+        ------
+        DatasetError
+            The first problem found, naming the file.
+        """
+        n_shards = -(-self.n_sources // self.shard_size)
+        for k in range(n_shards):
+            with self._open(self.shard_path(k)) as f:
+                for name in ("true", "dirty", "psf", "catalogue"):
+                    a = self._read(f, name, k)
+                    values = [a[c] for c in ("flux_jy", "snr", "noise_rms")] \
+                        if name == "catalogue" else [a]
+                    if not all(np.all(np.isfinite(v)) for v in values):
+                        raise DatasetError(f"dataset {self.root}: shard "
+                                           f"{_shard_name(k)}: '{name}' is not finite")
+        cat = self.root / "catalogue.fits"
+        want = self.checksums.get("catalogue.fits")
+        if self.manifest.get("complete") and not cat.is_file():
+            raise DatasetError(f"dataset {self.root}: catalogue.fits is missing")
+        if want is not None and sha256_file(cat) != want:
+            raise DatasetError(f"dataset {self.root}: catalogue.fits fails its checksum")
+        return n_shards + 1
 
 
 def write_catalogue_fits(root: Path, cat: np.ndarray) -> Path:

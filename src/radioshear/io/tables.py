@@ -25,11 +25,16 @@ import numpy as np
 from ..errors import DatasetError
 from .atomic import atomic_path, write_json, write_text
 
-__all__ = ["SOURCE_COLUMNS", "BENCH_FORMAT", "source_table", "write_table", "read_parts",
+__all__ = ["SOURCE_COLUMNS", "BENCH_FORMAT", "PART_FORMAT", "PART_VERSION", "source_table",
+           "write_table", "part_identity", "write_part", "read_part", "read_parts",
            "write_bench_json", "markdown_table", "write_markdown"]
 
 #: Format name of a results directory's ``manifest.json``.
 BENCH_FORMAT = "radioshear-bench"
+
+#: Format name and version of a bench part's identity (``PARTID`` in its header).
+PART_FORMAT = "radioshear-bench-part"
+PART_VERSION = 1
 
 SOURCE_COLUMNS = ("index", "e1_true", "e2_true", "e1", "e2", "e1_err", "e2_err", "weight",
                   "flag", "seconds", "snr", "flux_jy", "hlr_arcsec", "sersic_n")
@@ -68,26 +73,100 @@ def write_table(path, table) -> Path:
     return path
 
 
-def read_parts(folder, what: str):
-    """All ``part-*.fits`` tables in ``folder`` stacked and sorted by ``index``.
+def part_identity(**made_from) -> str:
+    """The sha256 (hex) of what a bench part is made from (JSON, sorted keys).
+
+    The pipeline passes the dataset's identity, the digest of the catalogue rows measured,
+    the method, its resolved options and the part's first and last source index;
+    :data:`PART_FORMAT` and :data:`PART_VERSION` are added.
+    """
+    import hashlib
+    import json
+
+    from .atomic import to_jsonable
+
+    doc = {"format": PART_FORMAT, "version": PART_VERSION, **made_from}
+    text = json.dumps(to_jsonable(doc), sort_keys=True, default=str)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def write_part(path, table, identity: str) -> Path:
+    """Write one bench part: ``table`` with ``PARTID = identity`` in its header and FITS
+    ``CHECKSUM``/``DATASUM`` cards, atomically (the folder is created)."""
+    from astropy.io import fits
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    table.meta["PARTID"] = identity
+    hdus = fits.HDUList([fits.PrimaryHDU(), fits.table_to_hdu(table)])
+    with atomic_path(path) as tmp:
+        hdus.writeto(tmp, checksum=True)
+    return path
+
+
+def read_part(path, identity: str, indices):
+    """The table of the bench part ``path``, verified.
+
+    Parameters
+    ----------
+    path : path
+        A part written by :func:`write_part`.
+    identity : str
+        The :func:`part_identity` the part must carry.
+    indices : sequence of int
+        The source indices it must hold, in order.
+
+    Returns
+    -------
+    astropy.table.Table
+        Its rows (header cards of the part removed).
 
     Raises
     ------
     DatasetError
-        No parts, or a part that cannot be read.
+        The part is unreadable, truncated, fails its FITS checksums, was made from
+        something else, or holds other sources (the message says which).
     """
-    from astropy.table import Table, vstack
+    import warnings
 
-    parts = sorted(Path(folder).glob("part-*.fits"))
+    from astropy.io import fits
+    from astropy.table import Table
+
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("error", message="(?i).*(checksum|datasum|truncat)")
+            with fits.open(path, checksum=True, memmap=False) as hdul:
+                if len(hdul) < 2:
+                    raise ValueError("no table")
+                t = Table.read(hdul[1])
+                pid = hdul[1].header.get("PARTID")
+    except (OSError, ValueError, TypeError, Warning) as exc:
+        raise DatasetError(f"bench part {path}: unreadable ({exc})") from None
+    if pid != identity:
+        raise DatasetError(f"bench part {path}: made from other inputs (dataset, method, "
+                           "options or sources)")
+    if "index" not in t.colnames or [int(i) for i in t["index"]] != [int(i) for i in indices]:
+        raise DatasetError(f"bench part {path}: holds other sources than {indices[0]}.."
+                           f"{indices[-1]}")
+    for key in ("CHECKSUM", "DATASUM", "PARTID"):
+        t.meta.pop(key, None)
+    return t
+
+
+def read_parts(parts, what: str):
+    """The verified tables ``parts`` (``[(path, identity, indices)]``, see
+    :func:`read_part`) stacked in order.
+
+    Raises
+    ------
+    DatasetError
+        No parts, or a part that fails :func:`read_part`.
+    """
+    from astropy.table import vstack
+
     if not parts:
         raise DatasetError(f"bench results: no results for {what}")
-    tables = []
-    for p in parts:
-        try:
-            tables.append(Table.read(p))
-        except (OSError, ValueError) as exc:
-            raise DatasetError(f"bench results: part {p} is unreadable ({exc})") from None
-    t = vstack(tables, metadata_conflicts="silent")
+    t = vstack([read_part(*p) for p in parts], metadata_conflicts="silent")
     t.sort("index")
     return t
 

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, DatasetError
 from ..io import tables
 from ..io.atomic import to_jsonable, write_json
 from ..io.dataset import Dataset
@@ -49,8 +49,11 @@ __all__ = ["BenchRun", "run_bench", "measure_chunk", "load_results"]
 log = logging.getLogger(__name__)
 
 
-def measure_chunk(run: BenchRun, method: str, indices: list, out: str) -> int:
-    """Measure sources ``indices`` of ``run.data`` with ``method``; write the table ``out``."""
+def measure_chunk(run: BenchRun, method: str, indices: list, out: str,
+                  identity: str | None = None) -> int:
+    """Measure sources ``indices`` of ``run.data`` with ``method``; write the part ``out``
+    carrying ``identity`` (:func:`radioshear.io.tables.part_identity`; default: computed
+    from ``run``)."""
     from ..methods import flag_names, get_method
 
     ds = Dataset(run.data)
@@ -81,7 +84,9 @@ def measure_chunk(run: BenchRun, method: str, indices: list, out: str) -> int:
                     v.append(np.nan)
             names.append(flag_names(res.flag))
         del observations
-    tables.write_table(out, tables.source_table(rows, names, extras, method))
+    if identity is None:
+        identity = _part_identity(ds, method, _resolve_one(method, run, ds), indices)
+    tables.write_part(out, tables.source_table(rows, names, extras, method), identity)
     return len(indices)
 
 
@@ -106,10 +111,41 @@ def _parts_dir(out: Path, method: str, options: dict, ds: Dataset) -> Path:
     return Path(out) / "parts" / f"{method}-{key}"
 
 
-def load_results(out: Path, method: str, options: dict | None, ds: Dataset):
-    """All per-source results of ``method`` (run with ``options`` on ``ds``) under ``out``."""
-    return tables.read_parts(_parts_dir(out, method, options or {}, ds),
+def _part_identity(ds: Dataset, method: str, options: dict, indices) -> str:
+    """What the part of ``indices`` is made from (:func:`radioshear.io.tables.part_identity`):
+    the dataset's identity, the digest of the catalogue rows measured, the method and its
+    resolved options, the first and last index."""
+    return tables.part_identity(dataset=ds.identity, rows=ds.rows_digest(indices),
+                                method=method, options=options,
+                                indices=[int(indices[0]), int(indices[-1])])
+
+
+def _parts(out: Path, method: str, options: dict, ds: Dataset, n: int, chunk: int) -> list:
+    """``[(path, identity, indices)]`` of the parts of sources ``0 .. n-1`` in chunks of
+    ``chunk``: exactly the parts a run reads (nothing else in the folder is)."""
+    folder = _parts_dir(out, method, options, ds)
+    parts = []
+    for k, first in enumerate(range(0, n, chunk)):
+        idx = list(range(first, min(first + chunk, n)))
+        parts.append((folder / f"part-{k:05d}-{first}-{idx[-1]}.fits",
+                      _part_identity(ds, method, options, idx), idx))
+    return parts
+
+
+def load_results(out: Path, method: str, options: dict | None, ds: Dataset, *,
+                 n: int | None = None, chunk: int = 32):
+    """The verified per-source results of ``method`` (run with ``options`` on ``ds``, the
+    first ``n`` sources in chunks of ``chunk``) under ``out``."""
+    n = ds.n_sources if n is None else n
+    return tables.read_parts(_parts(out, method, options or {}, ds, n, chunk),
                              f"method {method!r} in {out}")
+
+
+def _resolve_one(name: str, run: BenchRun, ds: Dataset) -> dict:
+    from ..methods.registry import method_class
+
+    return getattr(method_class(name)(**_dataset_options(name, run.options_of(name), ds)),
+                   "options", {})
 
 
 def _resolve(run: BenchRun, ds: Dataset | None) -> dict:
@@ -150,16 +186,20 @@ def _dataset(run: BenchRun) -> Dataset:
 
 
 def _tasks(run: BenchRun, ds: Dataset, resolved: dict, n_use: int) -> tuple[list, int]:
+    """The chunks still to measure: those whose part is missing or fails verification
+    (:func:`radioshear.io.tables.read_part`; one log line each)."""
     task_run = dataclasses.replace(run, data=ds.root, simulate=None)
     tasks, n_chunks = [], 0
     for name in run.methods:
-        for k, first in enumerate(range(0, n_use, run.chunk)):
-            idx = list(range(first, min(first + run.chunk, n_use)))
-            part = _parts_dir(run.out, name, resolved[name], ds) / \
-                f"part-{k:05d}-{first}-{idx[-1]}.fits"
+        for part, identity, idx in _parts(run.out, name, resolved[name], ds, n_use, run.chunk):
             n_chunks += 1
-            if not part.exists():
-                tasks.append((task_run, name, idx, str(part)))
+            if part.exists():
+                try:
+                    tables.read_part(part, identity, idx)
+                    continue
+                except DatasetError as exc:
+                    log.warning("%s; measuring it again", exc)
+            tasks.append((task_run, name, idx, str(part), identity))
     return tasks, n_chunks
 
 
@@ -214,8 +254,7 @@ def run_bench(run: BenchRun) -> dict:
 
     results, per_source = {}, {}
     for name in run.methods:
-        t = load_results(out, name, resolved[name], ds)
-        t = t[t["index"] < n_use]
+        t = load_results(out, name, resolved[name], ds, n=n_use, chunk=run.chunk)
         per_source[name] = t
         tables.write_table(out / f"sources_{name}.fits", t)
         et = np.stack([t["e1_true"], t["e2_true"]], axis=1)

@@ -56,8 +56,8 @@ def calibrate_supercals(*, out, data=None, simulate=None, seed=999, work="calibr
                                  progress=progress, figure=False,
                                  method_options={"supercals": {"population": "none"}}))
     ds = Dataset(summary["dataset"])
-    t = load_results(work, "supercals", get_method("supercals", population="none").options, ds)
-    t = t[t["index"] < summary["n_sources"]]
+    t = load_results(work, "supercals", get_method("supercals", population="none").options, ds,
+                     n=summary["n_sources"])
     ok = (np.asarray(t["flag"]) == 0) & np.isfinite(np.asarray(t["e1"], float))
     e_true = np.stack([t["e1_true"], t["e2_true"]], axis=1)[ok]
     e_src = np.stack([t["x_e1_src"], t["x_e2_src"]], axis=1)[ok]

@@ -24,6 +24,7 @@ from ..io.dataset import (
     write_catalogue_fits,
     write_manifest,
 )
+from ..io.integrity import sha256_file
 from .executor import run_tasks
 from .resume import prepare_run_dir
 from .runs import SimulationRun
@@ -78,27 +79,80 @@ def simulate_dataset(run: SimulationRun) -> Dataset:
     manifest = dataset_manifest(n=run.n, seed=run.seed, shard_size=run.shard_size,
                                 config=run.config, path=run.path,
                                 store_visibilities=run.store_visibilities, complete=False)
+    _check_size(run)
     old = prepare_run_dir(root, manifest, what="dataset",
-                          ignore=("complete", "radioshear_version"), overwrite=run.overwrite,
-                          clear=("shards", "catalogue.fits"))
-    if old is not None and old.get("complete"):
+                          ignore=("complete", "radioshear_version", "checksums"),
+                          overwrite=run.overwrite, clear=("shards", "catalogue.fits"))
+    sums = (old or {}).get("checksums") or {} if (old or {}).get("complete") else {}
+    tasks = _shards_to_make(run, sums)
+    if old is not None and old.get("complete") and not tasks and _catalogue_ok(root, sums):
         log.info("dataset %s is already complete", root)
         return Dataset(root)
     write_manifest(root, manifest)
-    tasks = []
-    for k, first in enumerate(range(0, run.n, run.shard_size)):
-        count = min(run.shard_size, run.n - first)
-        shard = root / "shards" / f"shard-{k:05d}.h5"
-        if shard.exists() and shard_ok(shard, first, count):
-            continue
-        tasks.append((run, k, first, count))
     n_shards = -(-run.n // run.shard_size)
     log.info("%d of %d shards to simulate", len(tasks), n_shards)
     run_tasks(simulate_shard_task, tasks, workers=run.workers, scheduler=run.scheduler,
               progress=run.progress, total=n_shards, done=n_shards - len(tasks),
               desc="simulate", unit="shard")
     ds = Dataset(root, require_complete=False)
-    write_catalogue_fits(root, ds.catalogue())
+    cat = write_catalogue_fits(root, ds.catalogue())
+    checksums = {f"shards/{ds.shard_path(k).name}": sha256_file(ds.shard_path(k))
+                 for k in range(n_shards)}
+    checksums["catalogue.fits"] = sha256_file(cat)
+    manifest["checksums"] = checksums
     manifest["complete"] = True
     write_manifest(root, manifest)
     return Dataset(root)
+
+
+def _shards_to_make(run: SimulationRun, sums: dict) -> list:
+    """Tasks of the shards that are missing or fail verification (their own ``first``,
+    ``count`` and completeness; the checksum a complete manifest recorded): a damaged
+    shard of a complete dataset is rebuilt, with one log line."""
+    tasks = []
+    for k, first in enumerate(range(0, run.n, run.shard_size)):
+        count = min(run.shard_size, run.n - first)
+        shard = run.out / "shards" / f"shard-{k:05d}.h5"
+        want = sums.get(f"shards/{shard.name}")
+        if shard.exists():
+            if shard_ok(shard, first, count) and (want is None or sha256_file(shard) == want):
+                continue
+            log.warning("dataset %s: shard %s fails verification; simulating it again",
+                        run.out, shard.name)
+        tasks.append((run, k, first, count))
+    return tasks
+
+
+def _catalogue_ok(root, sums: dict) -> bool:
+    cat = root / "catalogue.fits"
+    return cat.is_file() and sums.get("catalogue.fits") in (None, sha256_file(cat))
+
+
+#: Sizes refused up front: a run of more sources than this cannot finish.
+MAX_SOURCES = 10**9
+
+
+def _check_size(run: SimulationRun) -> None:
+    """Refuse, before anything is written, a dataset that cannot finish: more than
+    :data:`MAX_SOURCES` sources, or an estimated size beyond the free disk space."""
+    import shutil
+
+    n_pix = run.config.imaging.image_size ** 2
+    # at least: dirty (float64, N², noise: incompressible) + psf (float32, 4N²); the true
+    # image is mostly zeros and compresses away
+    per_source = 8 * n_pix + 4 * 4 * n_pix + (80e6 if run.store_visibilities else 0)
+    estimate = run.n * per_source
+    if run.n > MAX_SOURCES:
+        raise ConfigError("n", run.n, f"at most {MAX_SOURCES:.0e} sources (this run would "
+                          f"write about {estimate / 1e12:.3g} TB and take years)")
+    parent = run.out
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    try:
+        free = shutil.disk_usage(parent).free
+    except OSError:
+        return
+    if estimate > free:
+        raise ConfigError("n", run.n, f"a dataset that fits the free disk space: at least "
+                          f"{estimate / 1e9:.3g} GB, "
+                          f"{free / 1e9:.3g} GB free under {parent}")
