@@ -20,6 +20,7 @@ it, so a dataset always says how it was made.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 from pathlib import Path
@@ -129,6 +130,20 @@ class PopulationConfig:
         if not isinstance(self.ellipticity_is_distortion, bool):
             raise ConfigError(f"{s}.ellipticity_is_distortion", self.ellipticity_is_distortion,
                               "true or false")
+        if not -10.0 <= self.flux_index <= 10.0:
+            raise ConfigError(f"{s}.flux_index", self.flux_index,
+                              "a power-law index in [-10, 10] (the reference: -1.34)")
+        if self.flux_max_ujy > 1e9:
+            raise ConfigError(f"{s}.flux_max_ujy", self.flux_max_ujy,
+                              "at most 1e9 µJy (1 kJy: no galaxy in the field is brighter)")
+        for name, lo, hi in (("hlr_min_arcsec", 0.01, 30.0), ("hlr_max_arcsec", 0.01, 30.0),
+                             ("hlr_median_arcsec", 0.01, 30.0), ("hlr_sigma_ln", 0.0, 3.0),
+                             ("rlf_alpha_min_arcsec", 0.01, 20.0),
+                             ("rlf_alpha_max_arcsec", 0.01, 20.0), ("rlf_sigma", 0.0, 3.0)):
+            if not lo <= getattr(self, name) <= hi:
+                raise ConfigError(f"{s}.{name}", getattr(self, name),
+                                  f"in [{lo}, {hi}] (galaxy sizes GalSim renders in "
+                                  "finite memory)")
         if not 0.0 < self.ellipticity_max < 1.0:
             raise ConfigError(f"{s}.ellipticity_max", self.ellipticity_max, "in (0, 1)")
         if not -90.0 <= self.dec_min_deg < self.dec_max_deg <= 90.0:
@@ -175,8 +190,18 @@ class TelescopeConfig:
         if self.bandwidth_hz >= 2 * self.frequency_hz:
             raise ConfigError(f"{s}.bandwidth_hz", self.bandwidth_hz,
                               "less than twice frequency_hz")
-        if self.efficiency > 1:
-            raise ConfigError(f"{s}.efficiency", self.efficiency, "in (0, 1]")
+        if not 0.01 <= self.efficiency <= 1:
+            raise ConfigError(f"{s}.efficiency", self.efficiency,
+                              "a system efficiency in [0.01, 1]")
+        if not 50e6 <= self.frequency_hz <= 50e9:
+            raise ConfigError(f"{s}.frequency_hz", self.frequency_hz,
+                              "a radio frequency in [5e7, 5e10] Hz (SKA-Mid: 0.35-15.4 GHz)")
+        if not 1e-6 <= self.aeff_over_tsys <= 1e6:
+            raise ConfigError(f"{s}.aeff_over_tsys", self.aeff_over_tsys,
+                              "in [1e-6, 1e6] m²/K")
+        if not 0.01 <= self.integration_s <= 86400:
+            raise ConfigError(f"{s}.integration_s", self.integration_s,
+                              "in [0.01, 86400] s")
         if self.radiometer not in RADIOMETER_MODELS:
             raise ConfigError(f"{s}.radiometer", self.radiometer, f"one of {RADIOMETER_MODELS}")
         n_times = round(self.duration_h * 3600 / self.integration_s)
@@ -227,6 +252,10 @@ class ImagingConfig:
                 or self.image_size < 32 or self.image_size % 2):
             raise ConfigError(f"{s}.image_size", self.image_size,
                               "an even integer >= 32 (ducc0's smallest image)")
+        if self.image_size > MAX_IMAGE_SIZE:
+            raise ConfigError(f"{s}.image_size", self.image_size,
+                              f"at most {MAX_IMAGE_SIZE} (a source needs about "
+                              f"{_memory_gib(self.image_size):.3g} GiB at this size)")
         _positive(s, "pixel_scale_arcsec", self.pixel_scale_arcsec)
         if self.weighting not in WEIGHTINGS:
             raise ConfigError(f"{s}.weighting", self.weighting, f"one of {WEIGHTINGS}")
@@ -253,6 +282,7 @@ class SimulationConfig:
     imaging: ImagingConfig = dataclasses.field(default_factory=ImagingConfig)
 
     def __post_init__(self):
+        self._check_pixel_scale()
         # every pointing must stay above the horizon for the whole track
         import numpy as np
 
@@ -271,6 +301,23 @@ class SimulationConfig:
                               f"declinations above {MIN_ELEVATION_DEG}° elevation for the "
                               f"whole track at latitude {K.SKA_MID_LAT_DEG}° (δ = {bad:.1f}° "
                               f"reaches {low.min():.1f}°)")
+
+    def _check_pixel_scale(self) -> None:
+        """A pixel no coarser than the finest fringe, λ_min / B_max (coarser pixels alias
+        the longest baselines), and an image that fits in memory."""
+        t, im = self.telescope, self.imaging
+        b_max = _longest_baseline_m(t.layout)
+        f_max = t.frequency_hz + t.bandwidth_hz / 2
+        limit = K.SPEED_OF_LIGHT / f_max / b_max / K.ARCSEC_TO_RAD if b_max > 0 else math.inf
+        if im.pixel_scale_arcsec > limit:
+            raise ConfigError("imaging.pixel_scale_arcsec", im.pixel_scale_arcsec,
+                              f"at most λ/B_max = {limit:.3g}″ (longest baseline "
+                              f"{b_max / 1e3:.4g} km at {f_max / 1e9:.4g} GHz)")
+        need, have = _memory_gib(im.image_size), _physical_memory_gib()
+        if need > have:
+            raise ConfigError("imaging.image_size", im.image_size,
+                              f"an image that fits in memory: about {need:.3g} GiB per "
+                              f"source, {have:.3g} GiB here")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -294,9 +341,58 @@ class SimulationConfig:
             bad = set(values) - known
             if bad:
                 raise ConfigError(f"{name}.{sorted(bad)[0]}", values[sorted(bad)[0]],
-                                  f"a known key of [{name}] ({', '.join(sorted(known))})")
-            kwargs[name] = klass(**values)
-        return cls(**kwargs)
+                                  f"a known key of [{name}] ({', '.join(sorted(known))})"
+                                  + _in(source))
+            try:
+                kwargs[name] = klass(**values)
+            except ConfigError as exc:
+                raise ConfigError(exc.name, exc.value, exc.expected + _in(source)) from None
+        try:
+            return cls(**kwargs)
+        except ConfigError as exc:
+            raise ConfigError(exc.name, exc.value, exc.expected + _in(source)) from None
+
+
+def _in(source: str) -> str:
+    """`` (in FILE)`` naming where a value came from (nothing for the default source)."""
+    return "" if source == "configuration" else f" (in {source})"
+
+
+#: Largest image side accepted (pixels); memory is checked as well (:func:`_memory_gib`).
+MAX_IMAGE_SIZE = 8192
+
+
+def _memory_gib(n: int) -> float:
+    """Working memory of one source at image side ``n``, GiB: about sixteen (2n)² complex128
+    buffers (PSF, FFTs, noise tiles)."""
+    return 16 * 16 * (2 * n) ** 2 / 2**30
+
+
+def _physical_memory_gib() -> float:
+    import os
+
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+    except (ValueError, OSError, AttributeError):
+        return math.inf
+
+
+@functools.lru_cache(maxsize=16)
+def _longest_baseline_m(layout: str) -> float:
+    """The longest baseline of ``layout`` (m; 0 if it cannot be read: the layout's own
+    error comes later, where it is loaded)."""
+    from .errors import LayoutError
+    from .telescope.layout import load_layout
+
+    try:
+        enu = load_layout(layout).enu_m
+    except (LayoutError, OSError, ValueError):
+        return 0.0
+    best = 0.0
+    for i in range(len(enu) - 1):
+        d = enu[i + 1:] - enu[i]
+        best = max(best, float((d * d).sum(axis=1).max()))
+    return math.sqrt(best)
 
 
 def load_config(path: str | Path | None) -> SimulationConfig:

@@ -42,7 +42,17 @@ def _message(exc: RadioshearError, args) -> str:
         if exc.value is None:
             return f"{flag}: missing, expected {exc.expected}"
         return f"{flag} = {exc.value!r}: expected {exc.expected}"
-    return str(exc)
+    return _cli_words(str(exc))
+
+
+def _cli_words(text: str) -> str:
+    """The library's wording of an option in command-line words (``overwrite=True`` is
+    ``--overwrite``)."""
+    for lib, cli in (("pass overwrite=True", "pass --overwrite"),
+                     ("pass overwrite", "pass --overwrite"),
+                     ("overwrite or not", "--overwrite or not")):
+        text = text.replace(lib, cli)
+    return text
 
 
 def _logging(verbose: bool) -> None:

@@ -54,6 +54,7 @@ def add_parsers(sub) -> None:
     pl.add_argument("what", choices=("uv", "psf", "overview"))
     _source_args(pl)
     pl.add_argument("--out", help="PNG path (default: DATA/plot-WHAT-SOURCE.png)")
+    pl.add_argument("--overwrite", action="store_true", help="replace an existing PNG")
 
     m = command(sub, "measure", _measure, help="measure the source of a Measurement Set",
                 aliases={"options": "--method-options"})
@@ -105,8 +106,15 @@ def _export_fits(a) -> int:
 def _plot(a) -> int:
     from .. import plotting
 
+    from ..errors import OutputError
+
     ds = _dataset(a.data)
     out = Path(a.out) if a.out else Path(a.data) / f"plot-{a.what}-{a.source}.png"
+    if out.is_dir() or (out.exists() and not a.overwrite):
+        raise OutputError(f"{out}: already exists (pass --overwrite to replace it)"
+                          if not out.is_dir() else f"{out}: is a directory, expected a PNG path")
+    if not out.parent.is_dir():
+        raise OutputError(f"{out}: cannot write (no directory {out.parent})")
     obs = ds.observation(a.source, visibilities=a.what in ("uv", "overview"))
     fn = {"uv": plotting.plot_uv, "psf": plotting.plot_psf,
           "overview": lambda o, p: plotting.plot_overview([o], p)}[a.what]

@@ -230,7 +230,7 @@ class Dataset:
         try:
             return SimulationConfig.from_dict(self.manifest["config"], source=str(where))
         except ConfigError as exc:
-            raise DatasetError(f"dataset {self.root}: {where}: config: {exc}") from None
+            raise DatasetError(f"dataset {self.root}: {exc}") from None
 
     @property
     def checksums(self) -> dict:

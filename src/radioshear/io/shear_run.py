@@ -9,7 +9,7 @@ Layout of ``OUT``::
 
 A shard (``numpy.savez``, uncompressed) holds one array per row column (one row per galaxy
 image; :data:`radioshear.pipeline.fields.ROW_COLUMNS`), ``shard_fields`` (int64, the fields it
-covers) and its timings ``t_<stage>`` (float64 scalars: ``t_setup, t_render, t_image,
+covers), ``run_id`` (the hash of what it was made from, checked on resume) and its timings ``t_<stage>`` (float64 scalars: ``t_setup, t_render, t_image,
 t_measure, t_total`` wall seconds, ``t_cpu`` CPU seconds).  Every file is written
 atomically (:mod:`radioshear.io.atomic`).
 """
@@ -36,7 +36,7 @@ def shard_path(root, k: int) -> Path:
     return Path(root) / "shards" / f"shard-{k:05d}.npz"
 
 
-def write_shard(path, fields, timing: dict, rows: dict) -> Path:
+def write_shard(path, fields, timing: dict, rows: dict, *, identity: str = "") -> Path:
     """Write one shard atomically.
 
     Parameters
@@ -49,20 +49,30 @@ def write_shard(path, fields, timing: dict, rows: dict) -> Path:
         ``{stage: seconds}``, stored as ``t_<stage>`` float64 scalars.
     rows : dict
         ``{column: (n_images,) array}``.
+    identity : str
+        What the shard is made from (a hash), stored as ``run_id`` and checked on resume.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-        np.savez(fh, shard_fields=np.asarray(fields, np.int64),
+        np.savez(fh, shard_fields=np.asarray(fields, np.int64), run_id=np.str_(identity),
                  **{f"t_{key}": np.float64(v) for key, v in timing.items()}, **rows)
     return path
 
 
-def shard_ok(path, fields, n_rows: int) -> bool:
-    """Whether ``path`` is a complete, readable shard of ``fields`` with ``n_rows`` rows."""
+def shard_ok(path, fields, n_rows: int, *, identity: str | None = None) -> bool:
+    """Whether ``path`` is a complete shard of ``fields`` with ``n_rows`` rows, made from
+    ``identity`` (when given): every array is read in full, so a bad CRC or a truncated
+    member fails."""
     try:
         with np.load(path) as z:
-            return (list(z["shard_fields"]) == list(fields) and z["field"].shape == (n_rows,))
+            arrays = {name: z[name] for name in z.files}
+        if identity is not None and str(arrays.get("run_id", "")) != identity:
+            return False
+        return (list(arrays["shard_fields"]) == list(fields)
+                and arrays["field"].shape == (n_rows,)
+                and all(a.shape[:1] == (n_rows,) for name, a in arrays.items()
+                        if name not in ("shard_fields", "run_id") and not name.startswith("t_")))
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
         return False
 

@@ -141,7 +141,8 @@ def read_part(path, identity: str, indices):
                 t = Table.read(hdul[1])
                 pid = hdul[1].header.get("PARTID")
     except (OSError, ValueError, TypeError, Warning) as exc:
-        raise DatasetError(f"bench part {path}: unreadable ({exc})") from None
+        reason = " ".join(str(exc).split())
+        raise DatasetError(f"bench part {path}: unreadable ({reason})") from None
     if pid != identity:
         raise DatasetError(f"bench part {path}: made from other inputs (dataset, method, "
                            "options or sources)")

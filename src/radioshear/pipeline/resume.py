@@ -9,7 +9,10 @@ run on a directory
 * whose manifest differs: refused with :class:`~radioshear.errors.OutputError`, unless
   ``overwrite``, which removes the old results first;
 * that holds anything else: refused, unless ``overwrite`` (nothing of it is removed but
-  the names ``clear`` lists).
+  the names ``clear`` lists);
+* whose manifest is of another kind (its ``"format"``: a dataset, a shear run, bench
+  results): always refused, ``overwrite`` or not: a command never removes what another
+  command made.
 
 The caller writes the new manifest (:func:`radioshear.io.atomic.write_json`).
 """
@@ -19,15 +22,30 @@ from __future__ import annotations
 import contextlib
 import fnmatch
 import json
+import os
 import shutil
 from pathlib import Path
 
 from ..errors import OutputError
 from ..io.atomic import remove_stale_partials, to_jsonable
 
-__all__ = ["manifest_matches", "prepare_run_dir"]
+__all__ = ["manifest_matches", "prepare_run_dir", "KINDS", "kind_of"]
 
 MANIFEST = "manifest.json"
+
+#: The kind of directory each manifest ``"format"`` marks, in words.
+KINDS = {"radioshear-dataset": "dataset", "radioshear-shear": "shear run",
+         "radioshear-bench": "bench results"}
+
+
+def kind_of(path) -> str | None:
+    """The kind (:data:`KINDS`) of the run directory ``path``, or None (no radioshear
+    manifest)."""
+    try:
+        old = json.loads((Path(path) / MANIFEST).read_text("utf-8"))
+    except (OSError, ValueError):
+        return None
+    return KINDS.get(old.get("format")) if isinstance(old, dict) else None
 
 
 def manifest_matches(path, manifest: dict, *, ignore=()) -> bool:
@@ -82,6 +100,11 @@ def prepare_run_dir(root, manifest: dict, *, what: str, ignore=(), overwrite: bo
     root = Path(root)
     mpath = root / MANIFEST
     old = None
+    kind = kind_of(root) if mpath.is_file() else None
+    if kind is not None and KINDS.get(manifest.get("format")) != kind:
+        raise OutputError(f"{what} {root}: holds a radioshear {kind}, which another "
+                          "command never replaces (overwrite or not); choose another "
+                          "output directory")
     if mpath.is_file():
         if manifest_matches(mpath, manifest, ignore=ignore):
             old = json.loads(mpath.read_text("utf-8"))
@@ -100,6 +123,8 @@ def prepare_run_dir(root, manifest: dict, *, what: str, ignore=(), overwrite: bo
         root.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OutputError(f"{what} {root}: cannot create ({exc.strerror or exc})") from None
+    if not os.access(root, os.W_OK | os.X_OK):
+        raise OutputError(f"{what} {root}: cannot write (permission denied)")
     remove_stale_partials(root)
     return old
 

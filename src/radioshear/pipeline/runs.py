@@ -22,7 +22,10 @@ import numpy as np
 from ..config import SimulationConfig
 from ..errors import ConfigError
 
-__all__ = ["SimulationRun", "ShearRun", "BenchRun"]
+__all__ = ["SimulationRun", "ShearRun", "BenchRun", "MAX_IMAGES"]
+
+#: Galaxy images of a shear run refused up front: more cannot finish.
+MAX_IMAGES = 10**9
 
 
 def _is_int(v) -> bool:
@@ -198,6 +201,13 @@ class ShearRun:
         if self.config.imaging.wgridding:
             raise ConfigError("imaging.wgridding", True,
                               "false for shear runs (fast image path)")
+        images = self.n_fields * self.per_field * (2 if self.protocol == "paired-noise" else 1)
+        if images > MAX_IMAGES:
+            name = "per_field" if self.per_field > self.n_fields else "n_fields"
+            raise ConfigError(name, getattr(self, name),
+                              f"at most {MAX_IMAGES:.0e} galaxy images in all (this run "
+                              f"would measure {images:.3g}, at ~10 ms each "
+                              f"{images * 0.01 / 3.15e7:.3g} CPU years)")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

@@ -84,8 +84,24 @@ def shear_shard(run: ShearRun, k: int, fields: list) -> int:
     rows = {c: np.concatenate([p[c] for p in parts]) for c in ROW_COLUMNS}
     timing["total"] = time.perf_counter() - t0
     timing["cpu"] = time.process_time() - c0  # CPU seconds: robust to other jobs' load
-    fmt.write_shard(fmt.shard_path(run.out, k), fields, timing, rows)
+    fmt.write_shard(fmt.shard_path(run.out, k), fields, timing, rows,
+                    identity=shard_identity(run, fields))
     return k
+
+
+def shard_identity(run: ShearRun, fields) -> str:
+    """sha256 (hex) of what a shard of ``fields`` is made from: every parameter of the run
+    that fixes its rows (not ``n_fields`` or execution), the fields, the format version."""
+    import hashlib
+    import json
+
+    doc = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "method": run.method,
+           "method_options": to_jsonable(run.method_options), "protocol": run.protocol,
+           "per_field": int(run.per_field), "ring": int(run.ring), "seed": int(run.seed),
+           "shear_max": float(run.shear_max), "config": run.config.to_dict(),
+           "fields": [int(f) for f in fields]}
+    text = json.dumps(doc, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
 def _shear_shard_task(*args):
@@ -234,8 +250,12 @@ def run_shear(run: ShearRun) -> dict:
         fields = list(range(first, min(first + run.shard_size, run.n_fields)))
         path = fmt.shard_path(root, k)
         paths.append(path)
-        if path.exists() and fmt.shard_ok(path, fields, len(fields) * run.per_field * n_signs):
-            continue
+        if path.exists():
+            if fmt.shard_ok(path, fields, len(fields) * run.per_field * n_signs,
+                            identity=shard_identity(run, fields)):
+                continue
+            log.warning("shear run %s: shard %s fails verification; running it again",
+                        root, path.name)
         tasks.append((run, k, fields))
     n_shards = len(paths)
     log.info("%d of %d shards to run", len(tasks), n_shards)
