@@ -282,8 +282,8 @@ class Dataset:
         if name not in self._verified:
             want = self.checksums.get(name)
             if want is not None and sha256_file(path) != want:
-                raise DatasetError(f"dataset {self.root}: shard {path.name} fails its "
-                                   "checksum (damaged or edited); rerun the `radioshear "
+                raise DatasetError(f"dataset {self.root}: shard {path.name} is corrupt or "
+                                   "truncated: it fails its checksum; rerun the `radioshear "
                                    "simulate` that made it to repair it")
         try:
             f = h5py.File(path, "r")

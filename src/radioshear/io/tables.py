@@ -127,20 +127,25 @@ def read_part(path, identity: str, indices):
         The part is unreadable, truncated, fails its FITS checksums, was made from
         something else, or holds other sources (the message says which).
     """
+    import re
     import warnings
 
     from astropy.io import fits
     from astropy.table import Table
 
     try:
-        with warnings.catch_warnings():
-            warnings.filterwarnings("error", message="(?i).*(checksum|datasum|truncat)")
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
             with fits.open(path, checksum=True, memmap=False) as hdul:
                 if len(hdul) < 2:
                     raise ValueError("no table")
                 t = Table.read(hdul[1])
                 pid = hdul[1].header.get("PARTID")
-    except (OSError, ValueError, TypeError, Warning) as exc:
+        bad = [str(w.message) for w in caught
+               if re.search("(?i)checksum|datasum|truncat", str(w.message))]
+        if bad:
+            raise ValueError(bad[0])
+    except (OSError, ValueError, TypeError) as exc:
         reason = " ".join(str(exc).split())
         raise DatasetError(f"bench part {path}: unreadable ({reason})") from None
     if pid != identity:
