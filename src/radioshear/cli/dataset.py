@@ -105,7 +105,6 @@ def _export_fits(a) -> int:
 
 def _plot(a) -> int:
     from .. import plotting
-
     from ..errors import OutputError
 
     ds = _dataset(a.data)

@@ -9,9 +9,11 @@ Layout of ``OUT``::
 
 A shard (``numpy.savez``, uncompressed) holds one array per row column (one row per galaxy
 image; :data:`radioshear.pipeline.fields.ROW_COLUMNS`), ``shard_fields`` (int64, the fields it
-covers), ``run_id`` (the hash of what it was made from, checked on resume) and its timings ``t_<stage>`` (float64 scalars: ``t_setup, t_render, t_image,
-t_measure, t_total`` wall seconds, ``t_cpu`` CPU seconds).  Every file is written
-atomically (:mod:`radioshear.io.atomic`).
+covers), ``run_id`` (the hash of what it was made from, checked on resume) and its
+timings ``t_<stage>`` (float64 scalars: ``t_setup, t_render, t_image, t_measure,
+t_total`` wall seconds, ``t_cpu`` CPU seconds).  Every file is written atomically
+(:mod:`radioshear.io.atomic`); on resume a shard is read in full (a bad CRC fails) and
+its ``run_id`` compared.
 """
 
 from __future__ import annotations
