@@ -374,3 +374,34 @@ def test_case19_20_errors_name_where_a_value_came_from(tiny, tmp_path, capfd):
     _run(capfd, ["export-fits", str(tiny.ds), "--out", str(x)])
     err = _run(capfd, ["export-fits", str(tiny.ds), "--out", str(x)], rc=2)
     assert "--overwrite" in err and "overwrite=True" not in err
+
+
+_ORDER = """
+import sys
+import numpy as np
+from radioshear.methods.lensfit import kernels
+if sys.argv[1] == "predict-first":  # the order of tests/test_lensfit.py
+    out = np.zeros((3, 1), np.complex128)
+    kernels.predict_rows(np.ones((3, 3)), np.array([1.4e9]), 1.0, 1e-10, 0.1, 0.0, 0.0, 0.0,
+                         0.0, out, 0.0)
+from radioshear.io.dataset import Dataset
+from radioshear.methods import get_method
+ds = Dataset(sys.argv[2])
+m = get_method("lensfit", population=ds.config.population)
+r = m.measure(ds.observation(0))
+print(r.e1.hex(), r.e2.hex())
+"""
+
+
+def test_extra_lensfit_bits_independent_of_kernel_compile_order(tiny, tmp_path):
+    """Fresh numba caches, kernels compiled in the bench's order and in the tests' order:
+    the same bits (``x ** 2`` in a fast-math kernel once depended on it)."""
+    def run(order):
+        env = {**os.environ, "PYTHONPATH": str(ROOT / "src"),
+               "NUMBA_CACHE_DIR": str(tmp_path / order)}
+        r = subprocess.run([sys.executable, "-c", _ORDER, order, str(tiny.ds)], env=env,
+                           capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr
+        return r.stdout
+
+    assert run("bench") == run("predict-first")

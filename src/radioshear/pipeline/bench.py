@@ -8,7 +8,7 @@ The run is described by a :class:`~radioshear.pipeline.runs.BenchRun`.  Output d
     RESULTS/table1.md                  Table 1-style Markdown, both components
     RESULTS/fig4_residuals.png         Fig. 4: ε̂₁ − ε₁ against ε₁ (KDE contours, fits)
     RESULTS/sources_<method>.fits      per-source results of each method
-    RESULTS/parts/<method>-<options hash>/part-NNNNN.fits   per-chunk results (resume)
+    RESULTS/parts/<method>-<options hash>/part-K-FIRST-LAST.fits   per-chunk results
 
 ``bench.json``::
 
@@ -19,7 +19,10 @@ The run is described by a :class:`~radioshear.pipeline.runs.BenchRun`.  Output d
                         "time_mean_s": t, "n_resolved": k, "options": {...}}}}
 
 Chunks are written atomically as they finish, so an interrupted bench resumes without
-redoing finished sources; other methods, options or ``n`` on the same dataset add to the
+redoing finished sources.  Each part records what it was made from (``PARTID``: the
+dataset's identity, the digest of the catalogue rows measured, method, resolved options,
+first and last index, format version) and FITS checksums; a run reads exactly its own
+parts, each verified, and measures again (one log line) any that fails; other methods, options or ``n`` on the same dataset add to the
 directory, another dataset is refused unless ``overwrite`` (which removes the old parts).
 Methods that need visibilities get them from the dataset
 (stored, or regenerated bit-identically from each source's seed).

@@ -197,12 +197,26 @@ def max_abs_uv(uvw_m):
     return out
 
 
+@numba.njit(cache=True, nogil=True, fastmath=False)
+def _sq(x):
+    """``x * x`` without fast-math, compiled on its own (never inlined at numba's level).
+
+    ``x ** 2`` would lower to numba's shared ``int_power`` implementation, which is
+    compiled once per process with the fast-math flags of whichever kernel needs it first
+    (:func:`grid_half_plane` without, :func:`predict_rows` with); the fast ``fmul`` can
+    then fuse into an FMA in the callers, so the bits of every fast-math kernel depended
+    on which kernel a process compiled first (~6e-13 relative in lensfit's e1, e2).  This
+    helper gives the non-fast product every time: the bits of the bench order.
+    """
+    return x * x
+
+
 @numba.njit(cache=True, nogil=True, inline="always")
 def _abc(g1, g2):
     """Quadratic-form coefficients and their g-derivatives (module docstring)."""
     nn = 1.0 - g1 * g1 - g2 * g2
-    a = ((1.0 + g1) ** 2 + g2 * g2) / nn
-    b = ((1.0 - g1) ** 2 + g2 * g2) / nn
+    a = (_sq(1.0 + g1) + g2 * g2) / nn
+    b = (_sq(1.0 - g1) + g2 * g2) / nn
     c = -4.0 * g2 / nn
     a1 = (2.0 * (1.0 + g1) + 2.0 * g1 * a) / nn
     a2 = 2.0 * g2 * (1.0 + a) / nn
@@ -294,7 +308,7 @@ def lm_normal_equations(u, v, cuu, cuv, cvv, pw, w, dre, dim, aptr, au, av, apw,
         ``Σ w |d - m|²`` over the cells (the within-cell scatter, a constant, excluded).
     """
     i0 = params[0]
-    t = (_TWO_PI * math.exp(params[1])) ** 2
+    t = _sq(_TWO_PI * math.exp(params[1]))
     x = params[4]
     y = params[5]
     a, b, c, a1, a2, b1, b2, c1, c2 = _abc(params[2], params[3])
