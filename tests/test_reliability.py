@@ -339,10 +339,15 @@ def test_case13_unwritable_outputs_are_one_line(tiny, tmp_path, capfd):
                   "--no-progress"],
                  ["shear", "--method", "moments", "--fields", "1", "--per-field", "2",
                   "--out", under, "--config", str(tiny.cfg), "--no-progress"],
+                 ["simulate", "--n", "1", "--out", str(blocker), "--overwrite",
+                  "--config", str(tiny.cfg), "--no-progress"],
+                 ["bench", "--data", str(tiny.ds), "--methods", "moments", "--out",
+                  str(blocker), "--overwrite", "--no-progress"],
                  ["plot", "psf", str(tiny.ds), "--out", str(blocker / "p.png")],
                  ["plot", "psf", str(tiny.ds), "--out", str(tmp_path / "none" / "p.png")]):
         err = _run(capfd, argv, rc=2)
         assert str(blocker) in err or "none" in err, err
+    assert blocker.read_text() == "x"
     if os.geteuid() != 0:
         ro = tmp_path / "ro"
         ro.mkdir()

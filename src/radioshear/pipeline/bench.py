@@ -22,10 +22,11 @@ Chunks are written atomically as they finish, so an interrupted bench resumes wi
 redoing finished sources.  Each part records what it was made from (``PARTID``: the
 dataset's identity, the digest of the catalogue rows measured, method, resolved options,
 first and last index, format version) and FITS checksums; a run reads exactly its own
-parts, each verified, and measures again (one log line) any that fails; other methods, options or ``n`` on the same dataset add to the
-directory, another dataset is refused unless ``overwrite`` (which removes the old parts).
-Methods that need visibilities get them from the dataset
-(stored, or regenerated bit-identically from each source's seed).
+parts, each verified, and measures again (one log line) any that fails; other methods,
+options or ``n`` on the same dataset add to the directory, another dataset is refused
+unless ``overwrite`` (which removes the old parts).  Methods that need visibilities get
+them from the dataset (stored, or regenerated bit-identically from each source's seed,
+and checked against the stored dirty image and noise).
 """
 
 from __future__ import annotations

@@ -100,6 +100,9 @@ def prepare_run_dir(root, manifest: dict, *, what: str, ignore=(), overwrite: bo
     root = Path(root)
     mpath = root / MANIFEST
     old = None
+    if root.exists() and not root.is_dir():
+        raise OutputError(f"{what} {root}: is a file, not a directory; choose another "
+                          "output directory")
     kind = kind_of(root) if mpath.is_file() else None
     if kind is not None and KINDS.get(manifest.get("format")) != kind:
         raise OutputError(f"{what} {root}: holds a radioshear {kind}, which another "
