@@ -36,6 +36,8 @@ def add_parsers(sub) -> None:
 
     i = command(sub, "info", _info, help="summarise a dataset")
     i.add_argument("data")
+    i.add_argument("--verify", action="store_true",
+                   help="check every shard and the catalogue against their checksums")
 
     e = command(sub, "export-ms", _export_ms, help="write one source as a Measurement Set")
     _source_args(e)
@@ -52,6 +54,7 @@ def add_parsers(sub) -> None:
     pl.add_argument("what", choices=("uv", "psf", "overview"))
     _source_args(pl)
     pl.add_argument("--out", help="PNG path (default: DATA/plot-WHAT-SOURCE.png)")
+    pl.add_argument("--overwrite", action="store_true", help="replace an existing PNG")
 
     m = command(sub, "measure", _measure, help="measure the source of a Measurement Set",
                 aliases={"options": "--method-options"})
@@ -102,9 +105,15 @@ def _export_fits(a) -> int:
 
 def _plot(a) -> int:
     from .. import plotting
+    from ..errors import OutputError
 
     ds = _dataset(a.data)
     out = Path(a.out) if a.out else Path(a.data) / f"plot-{a.what}-{a.source}.png"
+    if out.is_dir() or (out.exists() and not a.overwrite):
+        raise OutputError(f"{out}: already exists (pass --overwrite to replace it)"
+                          if not out.is_dir() else f"{out}: is a directory, expected a PNG path")
+    if not out.parent.is_dir():
+        raise OutputError(f"{out}: cannot write (no directory {out.parent})")
     obs = ds.observation(a.source, visibilities=a.what in ("uv", "overview"))
     fn = {"uv": plotting.plot_uv, "psf": plotting.plot_psf,
           "overview": lambda o, p: plotting.plot_overview([o], p)}[a.what]
@@ -116,6 +125,10 @@ def _info(a) -> int:
     import numpy as np
 
     ds = _dataset(a.data)
+    if a.verify:
+        n_files = ds.verify()
+        print(f"dataset {ds.root}: verified ({n_files} files: checksums, sources, finite "
+              "values)")
     cat = ds.catalogue()
     cfg = ds.config
     print(f"dataset {ds.root}: {ds.n_sources} sources, seed {ds.seed}, shards of "
