@@ -64,7 +64,8 @@ class TestDefaults:
         p, t, i = PopulationConfig(), TelescopeConfig(), ImagingConfig()
         assert (p.flux_min_ujy, p.flux_max_ujy, p.flux_index) == (50.0, 200.0, -1.34)
         assert (p.sersic_n_min, p.sersic_n_max) == (0.7, 2.0)
-        assert p.size_preset == "reference" and p.ellipticity_is_distortion is True
+        # the reference's ellipticity spread: the Tunbridge modulus taken as g (issue 12)
+        assert p.size_preset == "reference" and p.ellipticity_is_distortion is False
         assert t.layout == "ska_mid_aa4" and t.n_channels == 1
         assert t.frequency_hz == 1.4e9 and t.bandwidth_hz == pytest.approx(420e6)
         assert t.n_times == 96 and t.hour_angle_start_h == -4.0
@@ -273,6 +274,20 @@ class TestDictRoundTrip:
 class TestLoadConfig:
     def test_none_is_defaults(self):
         assert load_config(None) == SimulationConfig()
+
+    def test_narrow_preset(self, tmp_path, monkeypatch):
+        """``narrow-e`` is the former default population (the modulus drawn as χ); a file
+        of that name in the working directory wins over the preset."""
+        cfg = load_config("narrow-e")
+        assert cfg.population.ellipticity_is_distortion is True
+        assert cfg.telescope == TelescopeConfig() and cfg.imaging == ImagingConfig()
+        assert dataclasses.replace(cfg.population, ellipticity_is_distortion=False) \
+            == PopulationConfig()
+        monkeypatch.chdir(tmp_path)
+        (tmp_path / "narrow-e").write_text("[imaging]\nimage_size = 64\n", "utf-8")
+        assert load_config("narrow-e").imaging.image_size == 64
+        with pytest.raises(ConfigError, match="or a preset \\(narrow-e\\)"):
+            load_config(tmp_path / "missing.toml")
 
     def test_sections(self, tmp_path):
         p = tmp_path / "sim.toml"

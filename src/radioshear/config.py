@@ -79,7 +79,10 @@ class PopulationConfig:
 
     Ellipticity modulus from Tunbridge et al. (2016),
     ``p(e) ∝ e cos²(π e / 2) exp(-(2 e / B)^C)`` on ``[0, ellipticity_max]``; orientation
-    uniform.  With ``ellipticity_is_distortion`` (default, as the reference's code) the draw
+    uniform.  By default the drawn modulus is taken as the reduced shear g: the spread of the
+    reference's Table 1 (σ(g) ≈ 0.27 per component; its rows pair RMSE 0.040 with ρ 0.992
+    and its SuperCALS injection grid reaches ±0.55).  With ``ellipticity_is_distortion``
+    (the ``narrow-e`` preset, as the reference's code did, σ(g) ≈ 0.137) the draw
     is a distortion χ and converted to g (see :mod:`radioshear.conventions`).
 
     Declination of each source's pointing: uniform on the sphere (``sin δ`` uniform) in
@@ -104,7 +107,7 @@ class PopulationConfig:
     ellipticity_b: float = K.TUNBRIDGE_B
     ellipticity_c: float = K.TUNBRIDGE_C
     ellipticity_max: float = 0.95
-    ellipticity_is_distortion: bool = True
+    ellipticity_is_distortion: bool = False
     dec_min_deg: float = -60.0
     dec_max_deg: float = 0.0
 
@@ -395,8 +398,19 @@ def _longest_baseline_m(layout: str) -> float:
     return math.sqrt(best)
 
 
+#: Named configurations: ``load_config(NAME)`` (``--config NAME``) for a name below that is
+#: not an existing file.  ``narrow-e``: the Tunbridge modulus drawn as a distortion χ and
+#: converted to g (σ(g) ≈ 0.137 per component), radioshear's default before the
+#: reference's spread became the default; the datasets test-1200 and the first lensfit and
+#: SuperCALS figures of ``benchmarks/RESULTS.md`` use it.
+PRESETS: dict[str, dict] = {
+    "narrow-e": {"population": {"ellipticity_is_distortion": True}},
+}
+
+
 def load_config(path: str | Path | None) -> SimulationConfig:
-    """Read a TOML configuration file (``None``: the defaults).
+    """Read a TOML configuration file (``None``: the defaults; a :data:`PRESETS` name that
+    is not an existing file: that preset).
 
     Raises
     ------
@@ -407,9 +421,12 @@ def load_config(path: str | Path | None) -> SimulationConfig:
     """
     if path is None:
         return SimulationConfig()
+    if str(path) in PRESETS and not Path(path).exists():
+        return SimulationConfig.from_dict(PRESETS[str(path)], source=f"preset {path}")
     path = Path(path)
     if not path.is_file():
-        raise ConfigError("config", str(path), "an existing TOML file")
+        raise ConfigError("config", str(path),
+                          f"an existing TOML file or a preset ({', '.join(PRESETS)})")
     try:
         data = tomllib.loads(path.read_text("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
