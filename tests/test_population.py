@@ -61,6 +61,15 @@ def default_draws():
 
 
 @pytest.fixture(scope="module")
+def narrow_draws():
+    """The ``narrow-e`` population (the modulus drawn as χ): the default before issue 12,
+    with the same seed, so the draws are those the distortion test always used."""
+    rng = np.random.default_rng(20240601)
+    cfg = PopulationConfig(ellipticity_is_distortion=True)
+    return [draw_galaxy(rng, cfg) for _ in range(4000)]
+
+
+@pytest.fixture(scope="module")
 def rlf_draws():
     rng = np.random.default_rng(20240602)
     cfg = PopulationConfig(size_preset="radiolensfit")
@@ -284,10 +293,10 @@ class TestTunbridge:
                                             size=20_000)
         assert stats.kstest(x, tunbridge_cdf).pvalue < 1e-6
 
-    def test_distortion_draws(self, default_draws, tunbridge_cdf):
+    def test_distortion_draws(self, narrow_draws, tunbridge_cdf):
         """ellipticity_is_distortion=True: χ = g_to_chi(g) follows the Tunbridge prior and
         |g| = chi_to_g(|χ|)."""
-        g1, g2 = _col(default_draws, "g1"), _col(default_draws, "g2")
+        g1, g2 = _col(narrow_draws, "g1"), _col(narrow_draws, "g2")
         c1, c2 = g_to_chi(g1, g2)
         chi = np.hypot(c1, c2)
         assert chi.max() <= 0.95 + 1e-12
