@@ -86,8 +86,8 @@ TUNBRIDGE_C = 0.58
 #: gammainc(2, b) = 1/2).  The issue's "hlr = 1.678 alpha".
 EXPONENTIAL_HLR_PER_SCALE = 1.678_346_990_016_661
 
-# --- shear requirement (SKA1 weak lensing; reference section 5) -------------------------
-#: SKA requirement on the multiplicative shear bias, |M| <= 6.7e-3 (reference, section 5).
+# --- shear requirement (SKA1 weak lensing, 5000 deg²; Brown et al. 2015 via the reference) ---
+#: SKA requirement on the multiplicative shear bias, |M| <= 6.7e-3 (Brown et al. 2015).
 REQUIREMENT_M = 6.7e-3
-#: SKA requirement on the additive shear bias, |C| <= 8.2e-4 (reference, section 5).
+#: SKA requirement on the additive shear bias, |C| <= 8.2e-4 (Brown et al. 2015).
 REQUIREMENT_C = 8.2e-4
