@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import DatasetError
+from ..errors import DatasetError, OutputError
 from .atomic import atomic_path, write_json
 from .integrity import check_manifest, check_regenerated, sha256_file
 
@@ -111,36 +111,73 @@ class DatasetWriter:
         ------
         DatasetError
             A dirty image, PSF, true image or noise RMS is not finite (nothing is written).
+        OutputError
+            The free disk space is less than the shard's uncompressed size, or the shard
+            cannot be written (read-only, permission denied): one line naming it; nothing
+            of it is left.
         """
         import h5py
 
         _check_finite(self.root, first, observations)
         shards = self.root / "shards"
-        shards.mkdir(parents=True, exist_ok=True)
         final = shards / _shard_name(k)
+        try:
+            shards.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OutputError(f"{shards}: cannot create ({exc.strerror or exc})") from None
         cat = np.zeros(len(rows), CATALOGUE_DTYPE)
         for i, row in enumerate(rows):
             for name in CATALOGUE_DTYPE.names:
                 cat[name][i] = row[name]
-        opts = dict(compression="gzip", compression_opts=1, shuffle=True, track_times=False)
+        # HDF5 cannot fail cleanly when the disk fills under it (a cascade of errors,
+        # then a crash): refuse up front a shard that may not fit, at its uncompressed size
+        _check_free_space(final, _upper_size(observations, cat, store_visibilities))
         with atomic_path(final) as tmp, h5py.File(tmp, "w", track_order=True) as f:
-            f.attrs["first"] = int(first)
-            f.attrs["count"] = len(rows)
-            f.create_dataset("true", data=np.stack([o.true_image for o in observations]), **opts)
-            f.create_dataset("dirty", data=np.stack([o.dirty for o in observations]), **opts)
-            f.create_dataset("psf", data=np.stack([o.psf for o in observations])
-                             .astype(np.float32), **opts)
-            f.create_dataset("catalogue", data=cat, track_times=False)
-            if store_visibilities:
-                g = f.create_group("vis", track_order=True)
-                for i, o in enumerate(observations):
-                    gi = g.create_group(str(i), track_order=True)
-                    for name in _VIS_FIELDS:
-                        value = getattr(o.visibilities, name)
-                        if value is not None:
-                            gi.create_dataset(name, data=value, track_times=False)
-            f.attrs["complete"] = True
+            _fill_shard(f, first, observations, cat, store_visibilities)
         return final
+
+
+def _upper_size(observations, cat, store_visibilities: bool) -> int:
+    """An upper bound of a shard's size in bytes: its arrays uncompressed, plus 1 MB."""
+    n = sum(o.true_image.nbytes + o.dirty.nbytes + o.psf.size * 4 for o in observations)
+    if store_visibilities:
+        n += sum(getattr(o.visibilities, name).nbytes for o in observations
+                 for name in _VIS_FIELDS if getattr(o.visibilities, name) is not None)
+    return n + cat.nbytes + 2**20
+
+
+def _check_free_space(path: Path, size: int) -> None:
+    """Refuse, before writing, a file of up to ``size`` bytes that the disk may not hold."""
+    import shutil
+
+    try:
+        free = shutil.disk_usage(path.parent).free
+    except OSError:
+        return
+    if size > free:
+        raise OutputError(f"{path}: not enough free space (up to {size / 1e6:.3g} MB to "
+                          f"write, {free / 1e6:.3g} MB free)")
+
+
+def _fill_shard(f, first: int, observations, cat, store_visibilities: bool) -> None:
+    """Write one shard's content into the open HDF5 file ``f`` (module docstring)."""
+    opts = dict(compression="gzip", compression_opts=1, shuffle=True, track_times=False)
+    f.attrs["first"] = int(first)
+    f.attrs["count"] = len(cat)
+    f.create_dataset("true", data=np.stack([o.true_image for o in observations]), **opts)
+    f.create_dataset("dirty", data=np.stack([o.dirty for o in observations]), **opts)
+    f.create_dataset("psf", data=np.stack([o.psf for o in observations])
+                     .astype(np.float32), **opts)
+    f.create_dataset("catalogue", data=cat, track_times=False)
+    if store_visibilities:
+        g = f.create_group("vis", track_order=True)
+        for i, o in enumerate(observations):
+            gi = g.create_group(str(i), track_order=True)
+            for name in _VIS_FIELDS:
+                value = getattr(o.visibilities, name)
+                if value is not None:
+                    gi.create_dataset(name, data=value, track_times=False)
+    f.attrs["complete"] = True
 
 
 def _check_finite(root, first: int, observations) -> None:
