@@ -4,7 +4,7 @@ The run is described by a :class:`~radioshear.pipeline.runs.BenchRun`.  Output d
 ``RESULTS`` (formats: :mod:`radioshear.io.tables`)::
 
     RESULTS/manifest.json              the dataset benchmarked (resume checks it)
-    RESULTS/bench.json                 metrics per method (schema below)
+    RESULTS/bench.json                 metrics per method (schema below), written last
     RESULTS/table1.md                  Table 1-style Markdown, both components
     RESULTS/fig4_residuals.png         Fig. 4: ε̂₁ − ε₁ against ε₁ (KDE contours, fits)
     RESULTS/sources_<method>.fits      per-source results of each method
@@ -45,7 +45,7 @@ from ..io.atomic import to_jsonable, write_json
 from ..io.dataset import Dataset
 from ..io.tables import markdown_table  # noqa: F401 - the table's old home
 from .executor import run_tasks
-from .resume import prepare_run_dir
+from .resume import check_telescope, prepare_run_dir, remove_output, removed_if_failed
 from .runs import BenchRun
 
 __all__ = ["BenchRun", "run_bench", "measure_chunk", "load_results"]
@@ -239,23 +239,36 @@ def run_bench(run: BenchRun) -> dict:
     if not isinstance(run, BenchRun):
         raise ConfigError("run", run, "a BenchRun")
     _resolve(run, None)
-    ds = _dataset(run)
-    resolved = _resolve(run, ds)
-    n_use = ds.n_sources if run.n is None else run.n
-    if not 1 <= n_use <= ds.n_sources:
-        raise ConfigError("n", run.n, f"between 1 and the dataset's {ds.n_sources} sources")
-    out = run.out
-    manifest = {"format": tables.BENCH_FORMAT, "version": 1, "seed": ds.seed,
-                "config": ds.manifest["config"], "path": ds.manifest["path"]}
-    prepare_run_dir(out, manifest, what="bench results", overwrite=run.overwrite,
-                    clear=("parts",), own=_BENCH_ENTRIES)
-    write_json(out / "manifest.json", manifest)
-    tasks, n_chunks = _tasks(run, ds, resolved, n_use)
-    run_tasks(_measure_chunk_task, tasks, workers=run.workers, scheduler=run.scheduler,
-              progress=run.progress, total=n_chunks, done=n_chunks - len(tasks),
-              desc="bench", unit="chunk")
+    if run.simulate is not None:
+        check_telescope(run.config)
+    with removed_if_failed(run.out):
+        ds = _dataset(run)
+        resolved = _resolve(run, ds)
+        n_use = ds.n_sources if run.n is None else run.n
+        if not 1 <= n_use <= ds.n_sources:
+            raise ConfigError("n", run.n,
+                              f"between 1 and the dataset's {ds.n_sources} sources")
+        out = run.out
+        manifest = {"format": tables.BENCH_FORMAT, "version": 1, "seed": ds.seed,
+                    "config": ds.manifest["config"], "path": ds.manifest["path"]}
+        prepare_run_dir(out, manifest, what="bench results", overwrite=run.overwrite,
+                        clear=("parts",), own=_BENCH_ENTRIES)
+        write_json(out / "manifest.json", manifest)
+        tasks, n_chunks = _tasks(run, ds, resolved, n_use)
+        run_tasks(_measure_chunk_task, tasks, workers=run.workers, scheduler=run.scheduler,
+                  progress=run.progress, total=n_chunks, done=n_chunks - len(tasks),
+                  desc="bench", unit="chunk")
+        return _write_outputs(run, ds, resolved, n_use)
+
+
+def _write_outputs(run: BenchRun, ds: Dataset, resolved: dict, n_use: int) -> dict:
+    """Metrics, ``sources_<method>.fits``, ``table1.md``, the figure, then ``bench.json``
+    (each atomically): ``bench.json`` is removed first and written last, so a results
+    directory holding it holds the whole set of its run."""
     from ..metrics import shape_metrics
 
+    out = run.out
+    remove_output(out / "bench.json")
     results, per_source = {}, {}
     for name in run.methods:
         t = load_results(out, name, resolved[name], ds, n=n_use, chunk=run.chunk)
@@ -268,12 +281,12 @@ def run_bench(run: BenchRun) -> dict:
         results[name] = r
     summary = {"n_sources": int(n_use), "dataset": str(ds.root), "seed": ds.seed,
                "methods": results}
-    tables.write_bench_json(out / "bench.json", summary)
     tables.write_markdown(out / "table1.md", results, n_use)
     if run.figure:
         from ..plotting import plot_residuals
 
         plot_residuals(per_source, out / "fig4_residuals.png")
+    tables.write_bench_json(out / "bench.json", summary)
     return summary
 
 

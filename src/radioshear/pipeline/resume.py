@@ -14,7 +14,11 @@ run on a directory
   results): always refused, ``overwrite`` or not: a command never removes what another
   command made.
 
-The caller writes the new manifest (:func:`radioshear.io.atomic.write_json`).
+The caller writes the new manifest (:func:`radioshear.io.atomic.write_json`).  Stale
+``*.partial`` files a killed run left are removed from ``root`` and from the result folders
+(``clear``) and their subfolders.  :func:`removed_if_failed` removes a directory that a
+failed run created and left holding nothing but manifests; :func:`check_telescope` reads
+the array layout before anything is written.
 """
 
 from __future__ import annotations
@@ -29,7 +33,8 @@ from pathlib import Path
 from ..errors import OutputError
 from ..io.atomic import remove_stale_partials, to_jsonable
 
-__all__ = ["manifest_matches", "prepare_run_dir", "KINDS", "kind_of"]
+__all__ = ["manifest_matches", "prepare_run_dir", "KINDS", "kind_of", "removed_if_failed",
+           "check_telescope", "remove_output"]
 
 MANIFEST = "manifest.json"
 
@@ -128,8 +133,64 @@ def prepare_run_dir(root, manifest: dict, *, what: str, ignore=(), overwrite: bo
         raise OutputError(f"{what} {root}: cannot create ({exc.strerror or exc})") from None
     if not os.access(root, os.W_OK | os.X_OK):
         raise OutputError(f"{what} {root}: cannot write (permission denied)")
-    remove_stale_partials(root)
+    _remove_partials(root, clear)
     return old
+
+
+def _remove_partials(root: Path, clear) -> None:
+    """Remove the ``*.partial`` files in ``root``, in its result folders ``clear`` and in
+    their subfolders (bench parts live one level down)."""
+    try:
+        remove_stale_partials(root)
+        for name in clear:
+            folder = root / name
+            if folder.is_dir() and not folder.is_symlink():
+                remove_stale_partials(folder)
+                for sub in folder.iterdir():
+                    if sub.is_dir() and not sub.is_symlink():
+                        remove_stale_partials(sub)
+    except OSError as exc:
+        raise OutputError(f"{root}: cannot remove a killed run's temporary files "
+                          f"({exc.strerror or exc})") from None
+
+
+def remove_output(path) -> None:
+    """Remove the file ``path`` if it exists (the output that marks a run's results
+    complete, removed before they are rewritten); an ``OSError`` is an ``OutputError``."""
+    try:
+        Path(path).unlink(missing_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot remove ({exc.strerror or exc})") from None
+
+
+def check_telescope(config) -> None:
+    """Read the array layout of ``config`` (a :class:`~radioshear.config.Config`) and
+    build its instrument, so that a bad layout file fails before anything is written.
+
+    Raises
+    ------
+    LayoutError
+        The layout file is unreadable or malformed.
+    """
+    from ..telescope.instrument import instrument
+
+    instrument(config.telescope)
+
+
+@contextlib.contextmanager
+def removed_if_failed(root):
+    """Remove ``root`` if the block fails, ``root`` did not exist before it, and it holds
+    nothing but ``manifest.json`` files (no result a resumed run could reuse)."""
+    root = Path(root)
+    existed = root.exists() or root.is_symlink()
+    try:
+        yield
+    except BaseException:
+        if not existed and root.is_dir() and not root.is_symlink():
+            with contextlib.suppress(OSError):
+                if all(p.is_dir() or p.name == MANIFEST for p in root.rglob("*")):
+                    shutil.rmtree(root)
+        raise
 
 
 def _clear(root: Path, names) -> None:

@@ -57,7 +57,7 @@ from ..io import shear_run as fmt
 from ..io.atomic import to_jsonable, write_json
 from .executor import local_worker_environ as _local_worker_environ  # noqa: F401
 from .executor import run_tasks
-from .resume import prepare_run_dir
+from .resume import check_telescope, prepare_run_dir, remove_output, removed_if_failed
 from .runs import ShearRun
 
 __all__ = ["ShearRun", "run_shear", "shear_shard", "load_rows", "summarise"]
@@ -232,12 +232,21 @@ def run_shear(run: ShearRun) -> dict:
     OutputError
         ``run.out`` holds another run or something else (and not ``run.overwrite``).
     """
-    from ..simulate.fields import signs_of
-
     if not isinstance(run, ShearRun):
         raise ConfigError("run", run, "a ShearRun")
     t_start = time.perf_counter()
     resolved = resolve_options(run)
+    check_telescope(run.config)
+    with removed_if_failed(run.out):
+        return _run_shear(run, resolved, t_start)
+
+
+def _run_shear(run: ShearRun, resolved: dict, t_start: float) -> dict:
+    """:func:`run_shear` once ``run`` is checked: prepare ``run.out``, run the missing or
+    damaged shards, write the results (``shear.json`` last: a run directory holding it
+    holds every output of its run)."""
+    from ..simulate.fields import signs_of
+
     n_signs = len(signs_of(run.protocol))
     root = run.out
     manifest = _manifest(run, resolved)
@@ -267,7 +276,7 @@ def run_shear(run: ShearRun) -> dict:
                     protocol=run.protocol, ring=run.ring, per_field=run.per_field,
                     n_fields=run.n_fields, seed=run.seed, shear_max=run.shear_max,
                     n_boot=run.n_boot, config=run.config.to_dict())
-    write_json(root / "shear.json", doc)
+    remove_output(root / "shear.json")  # until every output of this run is written
     if run.plots:
         from ..plotting.shear import plot_field_fit, plot_selection_curves
 
@@ -277,4 +286,5 @@ def run_shear(run: ShearRun) -> dict:
     timing["shards_run"] = len(tasks)
     timing["wall_s"] = time.perf_counter() - t_start
     write_json(root / "timing.json", timing)
+    write_json(root / "shear.json", doc)
     return {**doc, "timing": timing}

@@ -26,7 +26,7 @@ from ..io.dataset import (
 )
 from ..io.integrity import sha256_file
 from .executor import run_tasks
-from .resume import prepare_run_dir
+from .resume import check_telescope, prepare_run_dir, removed_if_failed
 from .runs import SimulationRun
 
 __all__ = ["SimulationRun", "simulate_dataset", "simulate_shard"]
@@ -80,6 +80,15 @@ def simulate_dataset(run: SimulationRun) -> Dataset:
                                 config=run.config, path=run.path,
                                 store_visibilities=run.store_visibilities, complete=False)
     _check_size(run)
+    check_telescope(run.config)
+    with removed_if_failed(root):
+        return _simulate(run, manifest)
+
+
+def _simulate(run: SimulationRun, manifest: dict) -> Dataset:
+    """:func:`simulate_dataset` once ``run`` is checked: prepare ``run.out``, make the
+    missing or damaged shards, then the catalogue and the complete manifest."""
+    root = run.out
     old = prepare_run_dir(root, manifest, what="dataset",
                           ignore=("complete", "radioshear_version", "checksums"),
                           overwrite=run.overwrite, clear=("shards", "catalogue.fits"))
