@@ -410,3 +410,183 @@ def test_extra_lensfit_bits_independent_of_kernel_compile_order(tiny, tmp_path):
         return r.stdout
 
     assert run("bench") == run("predict-first")
+
+
+def _partials(root) -> list:
+    return sorted(str(p) for p in Path(root).rglob("*.partial"))
+
+
+def test_case11_bench_output_appears_as_a_set(tiny, tmp_path, capfd, monkeypatch):
+    """``sources_*.fits`` and ``table1.md`` go through the atomic writer; ``bench.json`` is
+    removed before the outputs are rewritten and written last."""
+    import errno
+
+    from astropy.table import Table
+
+    from radioshear.io import tables
+
+    out = tmp_path / "bn"
+    argv = ["bench", "--data", str(tiny.ds), "--methods", "moments", "--out", str(out),
+            "--no-progress"]
+    _run(capfd, argv)
+
+    def half_then_full(self, path, *args, **kwargs):  # the disk fills half-way through
+        Path(path).write_bytes(b"\0" * 100)
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    (out / "sources_moments.fits").unlink()
+    monkeypatch.setattr(Table, "write", half_then_full)
+    err = _run(capfd, argv + ["--n", "2"], rc=2)
+    assert "sources_moments.fits: cannot write (No space left on device)" in err
+    assert not (out / "sources_moments.fits").exists()  # never a 0-byte or half table
+    assert not (out / "bench.json").exists()  # the old set is no longer complete
+    assert _partials(out) == []
+    monkeypatch.undo()
+
+    from radioshear.io import atomic
+
+    def full(path, text):  # write_text, whose disk fills half-way through
+        with atomic.atomic_path(path) as tmp:
+            tmp.write_text(text[:20])
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(tables, "write_text", full)  # table1.md
+    err = _run(capfd, argv, rc=2)
+    assert "table1.md: cannot write" in err
+    assert not (out / "bench.json").exists() and _partials(out) == []
+    monkeypatch.undo()
+    _run(capfd, argv)
+    assert json.loads((out / "bench.json").read_text())["n_sources"] == 3
+    assert (out / "table1.md").read_text().startswith("Shape measurement on 3 ")
+
+
+def _tmpfs(tmp_path, size="2m"):
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("a full disk is tested on a small tmpfs, and mounting one needs root")
+    mnt = tmp_path / "tiny"
+    mnt.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(mnt)],
+                       capture_output=True)
+    if r.returncode:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.decode().strip()}")
+    return mnt
+
+
+def _leave_free(mnt, n_bytes):
+    """Fill the tmpfs ``mnt`` but for about ``n_bytes``."""
+    free = shutil.disk_usage(mnt).free
+    (mnt / "filler").write_bytes(b"\1" * max(0, free - n_bytes))
+
+
+def test_case12_full_disk_is_one_line_and_leaves_nothing_partial(tiny, tmp_path, capfd):
+    mnt = _tmpfs(tmp_path)
+    try:
+        # simulate, as a process: HDF5 used to crash (exit 139) when the disk filled
+        d = mnt / "d"
+        env = {**os.environ, "PYTHONPATH": str(ROOT / "src"), "OMP_NUM_THREADS": "1"}
+        r = subprocess.run([sys.executable, "-m", "radioshear", "simulate", "--n", "20",
+                            "--shard-size", "4", "--out", str(d), "--config", str(tiny.cfg),
+                            "--no-progress"], env=env, capture_output=True, text=True,
+                           timeout=600)
+        assert r.returncode == 2, r.stderr
+        assert r.stderr.startswith("radioshear: error: ") and r.stderr.count("\n") == 1
+        assert str(d / "shards") in r.stderr and "free space" in r.stderr, r.stderr
+        assert _partials(mnt) == [] and _manifest(d)["complete"] is False
+        shutil.rmtree(d)
+        for argv, done in (
+                (["bench", "--data", str(tiny.ds), "--methods", "moments", "--out",
+                  str(mnt / "bn"), "--no-progress"], mnt / "bn" / "bench.json"),
+                (["shear", "--method", "moments", "--fields", "2", "--per-field", "4",
+                  "--out", str(mnt / "s"), "--config", str(tiny.cfg), "--bootstrap", "10",
+                  "--no-progress"], mnt / "s" / "shear.json")):
+            _leave_free(mnt, 14_000)
+            err = _run(capfd, argv, rc=2)
+            assert str(mnt) in err and "No space left on device" in err, err
+            assert _partials(mnt) == [] and not done.exists()
+            (mnt / "filler").unlink()
+            _run(capfd, argv)  # room again: the same command resumes and completes
+            assert done.is_file()
+            shutil.rmtree(done.parent)
+    finally:
+        subprocess.run(["umount", str(mnt)], check=False)
+
+
+def test_case12_shard_larger_than_the_free_space_is_refused(tmp_path, monkeypatch):
+    """Off root too: the shard writer checks the free space first (mocked here)."""
+    from radioshear.errors import OutputError
+
+    usage = shutil.disk_usage(tmp_path)
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: usage._replace(free=100_000))
+    n = 8
+    obs = types.SimpleNamespace(dirty=np.zeros((n, n)), psf=np.ones((2 * n, 2 * n)),
+                                true_image=np.zeros((n, n)), noise_rms=1e-6,
+                                visibilities=None)
+    row = {name: 0 for name in __import__("radioshear.io.dataset", fromlist=["x"])
+           .CATALOGUE_DTYPE.names}
+    with pytest.raises(OutputError, match=r"shard-00000.h5: not enough free space"):
+        DatasetWriter(tmp_path).write_shard(0, 0, [obs], [row], store_visibilities=False)
+    assert not list(tmp_path.rglob("*.h5*"))
+
+
+BAD_LAYOUT = TINY.replace("[telescope]\n", "[telescope]\nlayout = \"LAYOUT\"\n")
+
+
+@pytest.mark.parametrize("command", ["simulate", "shear", "bench"])
+def test_case21_layout_error_leaves_nothing(tmp_path, capfd, command):
+    layout = tmp_path / "bad.csv"
+    layout.write_text("garbage line\n1 2\n")
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(BAD_LAYOUT.replace("LAYOUT", str(layout)))
+    out = tmp_path / "o"
+    argv = {"simulate": ["simulate", "--n", "2"],
+            "shear": ["shear", "--method", "moments", "--fields", "1", "--per-field", "2"],
+            "bench": ["bench", "--simulate", "2", "--methods", "moments"]}[command]
+    err = _run(capfd, argv + ["--config", str(cfg), "--out", str(out), "--no-progress"],
+               rc=2)
+    assert "layout file" in err and str(layout) in err
+    assert not out.exists()
+
+
+def test_case21_failed_run_removes_the_directory_it_created(tiny, tmp_path, capfd,
+                                                            monkeypatch):
+    from radioshear.errors import DataError
+    from radioshear.pipeline import simulate
+
+    def fail(*args):
+        raise DataError("found after the manifest was written")
+
+    monkeypatch.setattr(simulate, "simulate_shard", fail)
+    out = tmp_path / "o"
+    _run(capfd, ["simulate", "--n", "2", "--out", str(out), "--config", str(tiny.cfg),
+                 "--no-progress"], rc=2)
+    assert not out.exists()
+    d = _copy(tiny, tmp_path)  # an existing directory is never removed
+    (d / "shards" / "shard-00001.h5").unlink()
+    _run(capfd, ["simulate", "--n", "3", "--shard-size", "2", "--out", str(d), "--config",
+                 str(tiny.cfg), "--no-progress"], rc=2)
+    assert (d / "manifest.json").is_file() and (d / "shards" / "shard-00000.h5").is_file()
+
+
+def test_case21_resume_removes_stale_partials(tiny, tmp_path, capfd):
+    d = _copy(tiny, tmp_path)
+    (d / "shards" / "shard-00007.h5.partial").write_bytes(b"killed")
+    (d / "catalogue.fits.partial").write_bytes(b"killed")
+    _run(capfd, ["simulate", "--n", "3", "--shard-size", "2", "--out", str(d), "--config",
+                 str(tiny.cfg), "--no-progress"])
+    assert _partials(d) == []
+    bn = tmp_path / "bn"
+    bench = ["bench", "--data", str(tiny.ds), "--methods", "moments", "--out", str(bn),
+             "--no-progress"]
+    _run(capfd, bench)
+    (part_dir,) = (bn / "parts").iterdir()
+    (part_dir / "part-00009-9-9.fits.partial").write_bytes(b"killed")
+    (bn / "sources_moments.fits.partial").write_bytes(b"killed")
+    _run(capfd, bench)
+    assert _partials(bn) == []
+    s = tmp_path / "s"
+    shear = ["shear", "--method", "moments", "--fields", "1", "--per-field", "2", "--out",
+             str(s), "--config", str(tiny.cfg), "--bootstrap", "10", "--no-progress"]
+    _run(capfd, shear)
+    (s / "shards" / "shard-00003.npz.partial").write_bytes(b"killed")
+    _run(capfd, shear)
+    assert _partials(s) == []
