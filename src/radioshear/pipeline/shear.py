@@ -9,7 +9,7 @@ directory ``OUT`` (format: :mod:`radioshear.io.shear_run`)::
 
     OUT/manifest.json                 the run's parameters (resume checks them)
     OUT/shards/shard-NNNNN.npz        per-image rows of fields [k*S, (k+1)*S) (resume state)
-    OUT/shear.json                    M, C, errors, selection curves (schema below)
+    OUT/shear.json                    M, C, errors, selection curves (schema below), last
     OUT/selection_<cut>.png           M and C against each cut, SKA requirement drawn
     OUT/shear_fit.png                 per-field residual against true shear, with the fit
     OUT/timing.json                   seconds per stage summed over shards (not reproducible)
