@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import DatasetError
+from ..errors import DatasetError, OutputError
 from .atomic import atomic_path, write_json
 
 __all__ = ["FORMAT_NAME", "FORMAT_VERSION", "shard_path", "write_shard", "shard_ok",
@@ -31,6 +31,14 @@ __all__ = ["FORMAT_NAME", "FORMAT_VERSION", "shard_path", "write_shard", "shard_
 
 FORMAT_NAME = "radioshear-shear"
 FORMAT_VERSION = 1
+
+
+def _make_parent(path: Path) -> None:
+    """Create ``path``'s folder; an ``OSError`` is an ``OutputError`` naming it."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{path.parent}: cannot create ({exc.strerror or exc})") from None
 
 
 def shard_path(root, k: int) -> Path:
@@ -55,7 +63,7 @@ def write_shard(path, fields, timing: dict, rows: dict, *, identity: str = "") -
         What the shard is made from (a hash), stored as ``run_id`` and checked on resume.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    _make_parent(path)
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         np.savez(fh, shard_fields=np.asarray(fields, np.int64), run_id=np.str_(identity),
                  **{f"t_{key}": np.float64(v) for key, v in timing.items()}, **rows)

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import DatasetError
+from ..errors import DatasetError, OutputError
 from .atomic import atomic_path, write_json, write_text
 
 __all__ = ["SOURCE_COLUMNS", "BENCH_FORMAT", "PART_FORMAT", "PART_VERSION", "source_table",
@@ -38,6 +38,14 @@ PART_VERSION = 1
 
 SOURCE_COLUMNS = ("index", "e1_true", "e2_true", "e1", "e2", "e1_err", "e2_err", "weight",
                   "flag", "seconds", "snr", "flux_jy", "hlr_arcsec", "sersic_n")
+
+
+def _make_parent(path: Path) -> None:
+    """Create ``path``'s folder; an ``OSError`` is an ``OutputError`` naming it."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{path.parent}: cannot create ({exc.strerror or exc})") from None
 
 
 def source_table(rows: dict, flag_names: list, extras: dict, method: str):
@@ -67,7 +75,7 @@ def source_table(rows: dict, flag_names: list, extras: dict, method: str):
 def write_table(path, table) -> Path:
     """Write an astropy Table as FITS, atomically (the folder is created)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    _make_parent(path)
     with atomic_path(path) as tmp:
         table.write(tmp, format="fits", overwrite=True)
     return path
@@ -96,7 +104,7 @@ def write_part(path, table, identity: str) -> Path:
     from astropy.io import fits
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    _make_parent(path)
     table.meta["PARTID"] = identity
     hdus = fits.HDUList([fits.PrimaryHDU(), fits.table_to_hdu(table)])
     with atomic_path(path) as tmp:
