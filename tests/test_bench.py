@@ -116,3 +116,15 @@ def test_calibrate_writes_a_versioned_file_supercals_can_load(dataset, tmp_path)
     bad.write_text('{"m": [0.1], "c": [0, 0]}')
     with pytest.raises(ConfigError, match="population"):
         get_method("supercals", population=str(bad))
+
+
+def test_calibration_columns_masked_entries_become_nan():
+    """Stacked bench parts mask the extras a failed source lacks; the calibration fit reads
+    them as NaN (and drops them) instead of failing inside numpy.ma."""
+    import numpy as np
+    from astropy.table import MaskedColumn, Table
+
+    from radioshear.pipeline.calibrate import _values
+
+    t = Table({"x_e1_src": MaskedColumn([0.1, 0.2, 0.3], mask=[False, True, False])})
+    np.testing.assert_array_equal(_values(t, "x_e1_src"), [0.1, np.nan, 0.3])

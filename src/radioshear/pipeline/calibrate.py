@@ -58,9 +58,12 @@ def calibrate_supercals(*, out, data=None, simulate=None, seed=999, work="calibr
     ds = Dataset(summary["dataset"])
     t = load_results(work, "supercals", get_method("supercals", population="none").options, ds,
                      n=summary["n_sources"])
-    ok = (np.asarray(t["flag"]) == 0) & np.isfinite(np.asarray(t["e1"], float))
-    e_true = np.stack([t["e1_true"], t["e2_true"]], axis=1)[ok]
-    e_src = np.stack([t["x_e1_src"], t["x_e2_src"]], axis=1)[ok]
+    # columns a failed source lacks (its extras) are masked after the parts are stacked
+    e_true = np.stack([_values(t, "e1_true"), _values(t, "e2_true")], axis=1)
+    e_src = np.stack([_values(t, "x_e1_src"), _values(t, "x_e2_src")], axis=1)
+    ok = ((np.asarray(t["flag"]) == 0) & np.isfinite(_values(t, "e1"))
+          & np.all(np.isfinite(e_src), axis=1))
+    e_true, e_src = e_true[ok], e_src[ok]
     fit = fit_population_calibration(e_true, e_src)
     record = {"format": CALIBRATION_FORMAT, "method": "supercals", **fit,
               "n_sources": int(len(t)), "dataset_seed": ds.seed,
@@ -72,3 +75,11 @@ def calibrate_supercals(*, out, data=None, simulate=None, seed=999, work="calibr
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json(out, record, indent=2, sort_keys=False)
     return record
+
+
+def _values(table, name: str) -> np.ndarray:
+    """Column ``name`` as float64, masked entries as NaN."""
+    col = table[name]
+    if hasattr(col, "filled"):
+        col = col.filled(np.nan)
+    return np.asarray(col, dtype=np.float64)
