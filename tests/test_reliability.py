@@ -460,26 +460,15 @@ def test_case11_bench_output_appears_as_a_set(tiny, tmp_path, capfd, monkeypatch
     assert (out / "table1.md").read_text().startswith("Shape measurement on 3 ")
 
 
-def _tmpfs(tmp_path, size="2m"):
-    if os.geteuid() != 0 or shutil.which("mount") is None:
-        pytest.skip("a full disk is tested on a small tmpfs, and mounting one needs root")
-    mnt = tmp_path / "tiny"
-    mnt.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(mnt)],
-                       capture_output=True)
-    if r.returncode:
-        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.decode().strip()}")
-    return mnt
-
-
 def _leave_free(mnt, n_bytes):
     """Fill the tmpfs ``mnt`` but for about ``n_bytes``."""
     free = shutil.disk_usage(mnt).free
     (mnt / "filler").write_bytes(b"\1" * max(0, free - n_bytes))
 
 
-def test_case12_full_disk_is_one_line_and_leaves_nothing_partial(tiny, tmp_path, capfd):
-    mnt = _tmpfs(tmp_path)
+def test_case12_full_disk_is_one_line_and_leaves_nothing_partial(tiny, tmp_path, capfd,
+                                                                   small_tmpfs):
+    mnt = small_tmpfs("2m")
     try:
         # simulate, as a process: HDF5 used to crash (exit 139) when the disk filled
         d = mnt / "d"

@@ -168,22 +168,11 @@ def test_write_ms_refuses_when_the_disk_cannot_hold_it(sim, tmp_path, monkeypatc
     assert list(tmp_path.iterdir()) == []
 
 
-def _small_tmpfs(tmp_path, size="1m"):
-    if os.geteuid() != 0 or shutil.which("mount") is None:
-        pytest.skip("mounting a small tmpfs needs root")
-    mnt = tmp_path / "tiny"
-    mnt.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(mnt)],
-                       capture_output=True)
-    if r.returncode:
-        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.decode().strip()}")
-    return mnt
 
-
-def test_write_ms_on_a_full_disk_is_one_line_and_leaves_nothing(sim, tmp_path):
+def test_write_ms_on_a_full_disk_is_one_line_and_leaves_nothing(sim, tmp_path, small_tmpfs):
     from radioshear.io.ms import write_ms
 
-    mnt = _small_tmpfs(tmp_path, "1m")
+    mnt = small_tmpfs("1m")
     try:
         with pytest.raises(OutputError, match="c.ms: not enough free space"):
             write_ms(mnt / "c.ms", sim, telescope=TEL)
