@@ -62,6 +62,7 @@ def _run(a, out, *, workers, protocol=None, method=None, fresh=False):
         method=method or a.method, n_fields=a.fields, per_field=a.per_field, out=out,
         seed=a.seed, protocol=protocol or a.protocol, ring=a.ring, workers=workers,
         shard_size=a.shard_size, progress=not a.no_progress, n_boot=a.bootstrap,
+        vis_path=a.vis_path, config=_config(a.config),
         method_options=json.loads(a.method_options) if a.method_options else None))
     wall = time.perf_counter() - t
     info = {"machine": _machine(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
@@ -69,6 +70,15 @@ def _run(a, out, *, workers, protocol=None, method=None, fresh=False):
             "timing": doc["timing"], "n_images": doc["n_images"]}
     (out / "bench_info.json").write_text(json.dumps(info, indent=2) + "\n")
     return doc, info
+
+
+def _config(spec):
+    """The SimulationConfig of ``--config`` (None: the default)."""
+    if spec is None:
+        return None
+    from radioshear.cli.args import load_config
+
+    return load_config(spec)
 
 
 def _e(v, err, scale, digits=2):
@@ -80,7 +90,8 @@ def _e(v, err, scale, digits=2):
 
 def bias_markdown(doc: dict, info: dict | None = None) -> str:
     """Markdown block of one bias run (M, C with both bootstraps, curves listed)."""
-    lines = [f"**{doc['method']}**, protocol `{doc['protocol']}`: {doc['n_fields']} fields × "
+    lines = [f"**{doc['method']}** (`vis_path` {doc.get('vis_path', 'full')}), protocol "
+             f"`{doc['protocol']}`: {doc['n_fields']} fields × "
              f"{doc['per_field']} galaxies (ring {doc['ring']}) = {doc['n_galaxies']:,} "
              f"galaxies, {doc['n_images']:,} images, {doc['n_flagged']} flagged, "
              f"{doc['n_used']:,} galaxies used; estimator `{doc['estimator']}`, "
@@ -203,6 +214,9 @@ def main():
         p.add_argument("--shard-size", type=int, default=1)
         p.add_argument("--bootstrap", type=int, default=1000)
         p.add_argument("--method-options", default=None)
+        p.add_argument("--vis-path", default="auto", choices=("auto", "cells", "full"))
+        p.add_argument("--config", default=None,
+                       help="TOML file or preset name (e.g. narrow-e)")
         p.add_argument("--no-progress", action="store_true")
         p.add_argument("--out", required=True)
     p = sub.add_parser("markdown")

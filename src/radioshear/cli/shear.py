@@ -42,6 +42,11 @@ def add_parsers(sub) -> None:
                    help='JSON object of method options, e.g. \'{"estimator": "KSB"}\'')
     s.add_argument("--overwrite", action="store_true",
                    help="replace a run in --out made with other parameters")
+    s.add_argument("--vis-path", choices=("auto", "cells", "full"), default="auto",
+                   help="visibility methods: 'cells', the method's fast path (lensfit: its "
+                        "cells built once per field, noise drawn per cell); 'full', every "
+                        "visibility simulated (the reference); 'auto' (default): cells "
+                        "when the method has them")
     add_execution(s, shard_help="fields per shard (1)", shard_default=1)
 
 
@@ -80,7 +85,8 @@ def _shear(a) -> int:
     run = ShearRun(out=a.out, method=a.method, method_options=a.method_options,
                    n_fields=a.fields, per_field=a.per_field, seed=a.seed,
                    protocol=a.protocol, ring=a.ring, shear_max=a.shear_max,
-                   config=load_config(a.config), shard_size=a.shard_size, n_boot=a.bootstrap,
+                   config=load_config(a.config), vis_path=a.vis_path,
+                   shard_size=a.shard_size, n_boot=a.bootstrap,
                    overwrite=a.overwrite, workers=a.workers, scheduler=a.scheduler,
                    progress=not a.no_progress)
     doc = run_shear(run)

@@ -100,6 +100,9 @@ class ShapeMethod:
 
     name = "base"
     needs_visibilities = False
+    #: The method measures shear-field galaxies on the fast visibility path
+    #: (:meth:`fast_pointing`) without their visibilities.
+    has_fast_path = False
     #: How many observations :meth:`measure_many` profits from at once (1: no batching).
     batch_size = 1
     domain: Domain = NO_DOMAIN
@@ -149,6 +152,17 @@ class ShapeMethod:
             return dataclasses.replace(res, flag=int(Flag.MEASUREMENT_FAILED), weight=0.0,
                                        seconds=seconds)
         return dataclasses.replace(res, seconds=seconds)
+
+    def fast_pointing(self, *, uvw_m, freq_hz, sigma, pixel_scale_arcsec: float,
+                      image_size: int, extras: bool = False):
+        """The method on one pointing's fast visibility path, or None (it has none).
+
+        What it returns has ``draw_noise(rng)`` (one noise realisation of the pointing)
+        and ``measure(image, noise) -> (ShapeResult, snr)`` for a sky model (N×N,
+        Jy/pixel, phase centre at ``[N//2, N//2]``); see
+        :class:`radioshear.methods.lensfit.fieldcells.CellPath`.
+        """
+        return None
 
     def measure_many(self, observations) -> list[ShapeResult]:
         """Measure several sources; the same results as :meth:`measure` on each.

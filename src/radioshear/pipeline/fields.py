@@ -14,7 +14,14 @@ import numpy as np
 
 from ..config import SimulationConfig
 
-__all__ = ["ROW_COLUMNS", "measure_field"]
+__all__ = ["ROW_COLUMNS", "VIS_PATHS", "measure_field", "measure_field_cells", "resolve_vis_path"]
+
+#: How visibility methods get their data in a shear field: ``"full"``, every visibility
+#: predicted, noised and reduced (the reference); ``"cells"``, the method's fast path
+#: (:meth:`~radioshear.methods.base.ShapeMethod.fast_pointing`: lensfit's cells built
+#: once per field, models summed into them, noise drawn per cell); ``"auto"``, ``cells``
+#: when the method has a fast path, else ``full``.
+VIS_PATHS = ("auto", "cells", "full")
 
 #: Per-image columns returned by :func:`measure_field` (and stored in shards).
 ROW_COLUMNS = {
@@ -40,9 +47,26 @@ ROW_COLUMNS = {
 }
 
 
+def resolve_vis_path(vis_path: str, method_cls) -> str:
+    """``"cells"`` or ``"full"``: what ``vis_path`` (:data:`VIS_PATHS`) means for a method."""
+    from ..errors import ConfigError
+
+    if vis_path not in VIS_PATHS:
+        raise ConfigError("vis_path", vis_path, f"one of {VIS_PATHS}")
+    fast = bool(getattr(method_cls, "has_fast_path", False))
+    if vis_path == "cells" and not fast:
+        raise ConfigError("vis_path", vis_path,
+                          f"'full' or 'auto' ({getattr(method_cls, 'name', method_cls)!r} "
+                          "has no fast visibility path)")
+    if vis_path == "auto":
+        return "cells" if fast else "full"
+    return vis_path
+
+
 def measure_field(field: int, *, seed: int, cfg: SimulationConfig, method, per_field: int,
                   ring: int = 2, protocol: str = "pairs", shear_max: float = 0.1,
-                  timing: dict | None = None) -> dict[str, np.ndarray]:
+                  timing: dict | None = None, vis_path: str = "full"
+                  ) -> dict[str, np.ndarray]:
     """Simulate and measure every galaxy image of field ``field``.
 
     Parameters
@@ -56,6 +80,8 @@ def measure_field(field: int, *, seed: int, cfg: SimulationConfig, method, per_f
         As :func:`radioshear.simulate.field_images`.
     timing : dict, optional
         Seconds spent are added under ``setup, render, image, measure``.
+    vis_path : {"full", "cells"}
+        ``"cells"``: :func:`measure_field_cells` (the method's fast visibility path).
 
     Returns
     -------
@@ -65,6 +91,10 @@ def measure_field(field: int, *, seed: int, cfg: SimulationConfig, method, per_f
     """
     from ..simulate import field_images
 
+    if vis_path == "cells":
+        return measure_field_cells(field, seed=seed, cfg=cfg, method=method,
+                                   per_field=per_field, ring=ring, protocol=protocol,
+                                   shear_max=shear_max, timing=timing)
     t = {"setup": 0.0, "render": 0.0, "image": 0.0, "measure": 0.0}
     rows = {k: [] for k in ROW_COLUMNS}
     # image methods that measure in batches (DeepShape) get up to batch_size images at once
@@ -90,6 +120,58 @@ def measure_field(field: int, *, seed: int, cfg: SimulationConfig, method, per_f
             flush()
     if pending:
         flush()
+    if timing is not None:
+        for key, v in t.items():
+            timing[key] = timing.get(key, 0.0) + v
+    return {k: np.asarray(v, dtype=ROW_COLUMNS[k]) for k, v in rows.items()}
+
+
+def measure_field_cells(field: int, *, seed: int, cfg: SimulationConfig, method,
+                        per_field: int, ring: int = 2, protocol: str = "pairs",
+                        shear_max: float = 0.1, timing: dict | None = None
+                        ) -> dict[str, np.ndarray]:
+    """:func:`measure_field` on the method's fast visibility path: no images, no
+    visibilities; per field the pointing's geometry once, per galaxy image its sky model
+    into the method's reduced data (:meth:`~radioshear.methods.base.ShapeMethod.fast_pointing`).
+
+    The galaxies, shears, rings and protocol are those of :func:`measure_field` (the same
+    streams); the noise is the same law drawn in the method's reduced space (stream
+    ``noise``, one realisation per ring member, shared by its two signs under
+    ``paired-noise``), so rows agree with the full path statistically, not bit for bit.
+    ``snr`` is the method's model SNR; ``image`` time is the noise draws.
+    """
+    from ..simulate import draw_field, field_members, lensed_model, row_values, signs_of
+    from ..telescope import instrument
+
+    t = {"setup": 0.0, "render": 0.0, "image": 0.0, "measure": 0.0}
+    signs = signs_of(protocol)
+    t0 = time.perf_counter()
+    draw = draw_field(field, seed=seed, cfg=cfg, shear_max=shear_max)
+    inst = instrument(cfg.telescope)
+    cov = inst.coverage(draw.dec_rad)
+    path = method.fast_pointing(uvw_m=cov.uvw_m, freq_hz=inst.freq_hz,
+                                sigma=inst.sigma_rows(),
+                                pixel_scale_arcsec=cfg.imaging.pixel_scale_arcsec,
+                                image_size=cfg.imaging.image_size)
+    del cov
+    t["setup"] += time.perf_counter() - t0
+    rows = {k: [] for k in ROW_COLUMNS}
+    for unit, member, g in field_members(draw, cfg, per_field=per_field, ring=ring):
+        t1 = time.perf_counter()
+        noise = path.draw_noise(draw.streams["noise"])
+        t["image"] += time.perf_counter() - t1
+        for s in signs:
+            t1 = time.perf_counter()
+            model = lensed_model(g, cfg, (s * draw.gamma[0], s * draw.gamma[1]))
+            t2 = time.perf_counter()
+            res, snr = path.measure(model, noise)
+            t["render"] += t2 - t1
+            t["measure"] += time.perf_counter() - t2
+            vals = row_values(draw, g, unit=unit, member=member, sign=s, snr=snr)
+            vals.update(e1=res.e1, e2=res.e2, weight=res.weight, flag=res.flag,
+                        seconds=res.seconds)
+            for key in ROW_COLUMNS:
+                rows[key].append(vals[key])
     if timing is not None:
         for key, v in t.items():
             timing[key] = timing.get(key, 0.0) + v

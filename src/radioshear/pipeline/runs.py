@@ -145,6 +145,9 @@ class ShearRun:
         γ1, γ2 ~ U(−shear_max, shear_max) per field, 0 < shear_max < 1.
     config : SimulationConfig, optional
         ``imaging.wgridding`` must be false (the fast image path).
+    vis_path : {"auto", "cells", "full"}
+        How a visibility method gets its data (:data:`radioshear.pipeline.fields.VIS_PATHS`;
+        ``"auto"``: its fast path when it has one).  Image methods ignore it.
     shard_size : int
         Fields per shard (and per task), >= 1.
     n_boot : int
@@ -167,6 +170,7 @@ class ShearRun:
     ring: int = 2
     shear_max: float = 0.1
     config: SimulationConfig | None = None
+    vis_path: str = "auto"
     shard_size: int = 1
     n_boot: int = 1000
     overwrite: bool = False
@@ -192,6 +196,10 @@ class ShearRun:
         _check_int("seed", self.seed, 0)
         if self.protocol not in PROTOCOLS:
             raise ConfigError("protocol", self.protocol, f"one of {PROTOCOLS}")
+        from .fields import VIS_PATHS
+
+        if self.vis_path not in VIS_PATHS:
+            raise ConfigError("vis_path", self.vis_path, f"one of {VIS_PATHS}")
         s = self.shear_max
         if not (isinstance(s, (int, float)) and not isinstance(s, bool) and math.isfinite(s)
                 and 0 < s < 1):

@@ -17,7 +17,7 @@ directory ``OUT`` (format: :mod:`radioshear.io.shear_run`)::
 ``shear.json``::
 
     {"method": str, "method_options": {...} (the method's resolved options),
-     "protocol": "pairs" | "paired-noise",
+     "protocol": "pairs" | "paired-noise", "vis_path": "full" | "cells",
      "estimator": "weighted", "n_fields": int, "n_galaxies": int (fields x per_field),
      "n_images": int (n_galaxies x signs), "n_flagged": int, "per_field": int, "ring": int,
      "seed": int, "shear_max": float, "bootstrap": int,
@@ -77,9 +77,10 @@ def shear_shard(run: ShearRun, k: int, fields: list) -> int:
     t0, c0 = time.perf_counter(), time.process_time()
     m = get_method(run.method, **run.method_options)
     timing: dict = {}
+    vis_path = resolved_vis_path(run)
     parts = [measure_field(f, seed=run.seed, cfg=run.config, method=m,
                            per_field=run.per_field, ring=run.ring, protocol=run.protocol,
-                           shear_max=run.shear_max, timing=timing)
+                           shear_max=run.shear_max, timing=timing, vis_path=vis_path)
              for f in fields]
     rows = {c: np.concatenate([p[c] for p in parts]) for c in ROW_COLUMNS}
     timing["total"] = time.perf_counter() - t0
@@ -87,6 +88,15 @@ def shear_shard(run: ShearRun, k: int, fields: list) -> int:
     fmt.write_shard(fmt.shard_path(run.out, k), fields, timing, rows,
                     identity=shard_identity(run, fields))
     return k
+
+
+def resolved_vis_path(run: ShearRun) -> str:
+    """``"cells"`` or ``"full"``: the data path of ``run``'s method (``"full"`` for image
+    methods, which have only one; ``"cells"`` is refused for them)."""
+    from ..methods.registry import method_class
+    from .fields import resolve_vis_path
+
+    return resolve_vis_path(run.vis_path, method_class(run.method))
 
 
 def shard_identity(run: ShearRun, fields) -> str:
@@ -100,6 +110,8 @@ def shard_identity(run: ShearRun, fields) -> str:
            "per_field": int(run.per_field), "ring": int(run.ring), "seed": int(run.seed),
            "shear_max": float(run.shear_max), "config": run.config.to_dict(),
            "fields": [int(f) for f in fields]}
+    if resolved_vis_path(run) != "full":  # full-path identities stay what they were
+        doc["vis_path"] = resolved_vis_path(run)
     text = json.dumps(doc, sort_keys=True, default=str)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
@@ -208,7 +220,7 @@ def _manifest(run: ShearRun, resolved: dict) -> dict:
             "protocol": run.protocol, "n_fields": int(run.n_fields),
             "per_field": int(run.per_field), "ring": int(run.ring), "seed": int(run.seed),
             "shear_max": float(run.shear_max), "shard_size": int(run.shard_size),
-            "config": run.config.to_dict()}
+            "vis_path": resolved_vis_path(run), "config": run.config.to_dict()}
 
 
 def run_shear(run: ShearRun) -> dict:
@@ -236,6 +248,7 @@ def run_shear(run: ShearRun) -> dict:
         raise ConfigError("run", run, "a ShearRun")
     t_start = time.perf_counter()
     resolved = resolve_options(run)
+    resolved_vis_path(run)  # a method without a fast path refuses vis_path="cells" here
     check_telescope(run.config)
     with removed_if_failed(run.out):
         return _run_shear(run, resolved, t_start)
@@ -276,6 +289,7 @@ def _run_shear(run: ShearRun, resolved: dict, t_start: float) -> dict:
                     protocol=run.protocol, ring=run.ring, per_field=run.per_field,
                     n_fields=run.n_fields, seed=run.seed, shear_max=run.shear_max,
                     n_boot=run.n_boot, config=run.config.to_dict())
+    doc["vis_path"] = resolved_vis_path(run)
     remove_output(root / "shear.json")  # until every output of this run is written
     if run.plots:
         from ..plotting.shear import plot_field_fit, plot_selection_curves

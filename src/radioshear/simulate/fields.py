@@ -80,7 +80,8 @@ from .pointing import Pointing
 from .seeds import field_streams
 
 __all__ = ["PROTOCOLS", "MAX_NOISE_IMAGE", "NOISE_GAP", "signs_of", "draw_shear",
-           "draw_pointing", "ring_members", "FieldPointing", "field_images"]
+           "draw_pointing", "ring_members", "FieldPointing", "FieldDraw", "draw_field",
+           "field_members", "lensed_model", "row_values", "field_images"]
 
 PROTOCOLS = ("pairs", "paired-noise")
 #: Largest side of one big noise image, pixels (the simulator's default, docs/simulator.md).
@@ -182,6 +183,68 @@ class FieldPointing(Pointing):
                             exact_snr="fourier", source_id=source_id, catalogue=catalogue)
 
 
+@dataclasses.dataclass(frozen=True)
+class FieldDraw:
+    """What field ``field`` of a run draws before its galaxies (module docstring).
+
+    Attributes
+    ----------
+    field : int
+    gamma : (float, float)
+        The field's shear.
+    ra_rad, dec_rad : float
+        Its pointing.
+    streams : dict of str -> numpy.random.Generator
+        ``galaxies`` and ``noise`` are still to be used.
+    """
+
+    field: int
+    gamma: tuple[float, float]
+    ra_rad: float
+    dec_rad: float
+    streams: dict
+
+
+def draw_field(field: int, *, seed: int, cfg: SimulationConfig,
+               shear_max: float) -> FieldDraw:
+    """The shear and the pointing of field ``field`` (streams ``shear``, ``pointing``)."""
+    streams = field_streams(seed, field)
+    gamma = draw_shear(streams["shear"], shear_max)
+    ra, dec = draw_pointing(streams["pointing"], cfg.population)
+    return FieldDraw(field=field, gamma=gamma, ra_rad=ra, dec_rad=dec, streams=streams)
+
+
+def field_members(draw: FieldDraw, cfg: SimulationConfig, *, per_field: int,
+                  ring: int) -> Iterator[tuple[int, int, Galaxy]]:
+    """``(unit, member, galaxy)`` of every ring member of the field, in order (stream
+    ``galaxies``; each galaxy moved to the field's pointing)."""
+    if per_field % ring:
+        raise ConfigError("per_field", per_field, f"a multiple of ring = {ring}")
+    for unit in range(per_field // ring):
+        gal = draw_galaxy(draw.streams["galaxies"], cfg.population)
+        gal = dataclasses.replace(gal, ra_rad=draw.ra_rad, dec_rad=draw.dec_rad)
+        for member, g in enumerate(ring_members(gal, ring)):
+            yield unit, member, g
+
+
+def lensed_model(g: Galaxy, cfg: SimulationConfig, shear) -> np.ndarray:
+    """The sky model of ``g`` lensed by ``shear``: (N, N) Jy/pixel on the imaging grid."""
+    img = cfg.imaging
+    return render_galaxy(g, image_size=img.image_size,
+                         pixel_scale_arcsec=img.pixel_scale_arcsec, shear=shear)
+
+
+def row_values(draw: FieldDraw, g: Galaxy, *, unit: int, member: int, sign: int,
+               snr: float) -> dict:
+    """The row values of one galaxy image (:func:`field_images`)."""
+    gamma = draw.gamma
+    return {"field": draw.field, "unit": unit, "member": member, "sign": sign,
+            "gamma1": gamma[0], "gamma2": gamma[1], "flux_jy": g.flux_jy,
+            "hlr_arcsec": g.hlr_arcsec, "sersic_n": g.sersic_n, "g1_int": g.g1,
+            "g2_int": g.g2, "e_int": math.hypot(g.g1, g.g2), "snr": snr,
+            "dec_rad": draw.dec_rad}
+
+
 def field_images(field: int, *, seed: int, cfg: SimulationConfig, per_field: int,
                  ring: int = 2, protocol: str = "pairs", shear_max: float = 0.1,
                  visibilities: bool = False, timing: dict | None = None
@@ -196,7 +259,7 @@ def field_images(field: int, *, seed: int, cfg: SimulationConfig, per_field: int
     per_field : int
         Galaxies per field (a multiple of ``ring``); ``per_field / ring`` units.
     ring : int
-        Orientations per unit (2: 90°-rotated pairs).
+        Orientations per unit (2: 90° rotated pairs).
     protocol : {"pairs", "paired-noise"}
     shear_max : float
         γ1, γ2 ~ U(-shear_max, shear_max).
@@ -219,39 +282,28 @@ def field_images(field: int, *, seed: int, cfg: SimulationConfig, per_field: int
     for key in ("setup", "render", "image"):
         t.setdefault(key, 0.0)
     t0 = time.perf_counter()
-    streams = field_streams(seed, field)
-    gamma = draw_shear(streams["shear"], shear_max)
-    ra, dec = draw_pointing(streams["pointing"], cfg.population)
-    pointing = FieldPointing(cfg, dec, ra_rad=ra, visibilities=visibilities,
-                             n_tiles=per_field)
-    img = cfg.imaging
+    draw = draw_field(field, seed=seed, cfg=cfg, shear_max=shear_max)
+    gamma = draw.gamma
+    pointing = FieldPointing(cfg, draw.dec_rad, ra_rad=draw.ra_rad,
+                             visibilities=visibilities, n_tiles=per_field)
     t["setup"] += time.perf_counter() - t0
     n_signs, units = len(signs), per_field // ring
-    for unit in range(units):
-        gal = draw_galaxy(streams["galaxies"], cfg.population)
-        gal = dataclasses.replace(gal, ra_rad=ra, dec_rad=dec)
-        for member, g in enumerate(ring_members(gal, ring)):
+    for unit, member, g in field_members(draw, cfg, per_field=per_field, ring=ring):
+        t1 = time.perf_counter()
+        noise = pointing.next_noise(draw.streams["noise"])
+        t["image"] += time.perf_counter() - t1
+        for k, s in enumerate(signs):
+            shear = (s * gamma[0], s * gamma[1])
             t1 = time.perf_counter()
-            noise = pointing.next_noise(streams["noise"])
-            t["image"] += time.perf_counter() - t1
-            for k, s in enumerate(signs):
-                shear = (s * gamma[0], s * gamma[1])
-                t1 = time.perf_counter()
-                model = render_galaxy(g, image_size=img.image_size,
-                                      pixel_scale_arcsec=img.pixel_scale_arcsec, shear=shear)
-                t2 = time.perf_counter()
-                sid = ((field * units + unit) * ring + member) * n_signs + k
-                cat = {**dataclasses.asdict(g), "field": field, "unit": unit,
-                       "member": member, "sign": s, "shear1": shear[0], "shear2": shear[1]}
-                obs, snr = pointing.observe_galaxy(model, noise, source_id=sid, catalogue=cat)
-                cat["snr"] = snr
-                cat["noise_rms"] = pointing.noise_rms
-                t3 = time.perf_counter()
-                t["render"] += t2 - t1
-                t["image"] += t3 - t2
-                yield obs, {
-                    "field": field, "unit": unit, "member": member, "sign": s,
-                    "gamma1": gamma[0], "gamma2": gamma[1], "flux_jy": g.flux_jy,
-                    "hlr_arcsec": g.hlr_arcsec, "sersic_n": g.sersic_n, "g1_int": g.g1,
-                    "g2_int": g.g2, "e_int": math.hypot(g.g1, g.g2), "snr": snr,
-                    "dec_rad": dec}
+            model = lensed_model(g, cfg, shear)
+            t2 = time.perf_counter()
+            sid = ((field * units + unit) * ring + member) * n_signs + k
+            cat = {**dataclasses.asdict(g), "field": field, "unit": unit,
+                   "member": member, "sign": s, "shear1": shear[0], "shear2": shear[1]}
+            obs, snr = pointing.observe_galaxy(model, noise, source_id=sid, catalogue=cat)
+            cat["snr"] = snr
+            cat["noise_rms"] = pointing.noise_rms
+            t3 = time.perf_counter()
+            t["render"] += t2 - t1
+            t["image"] += t3 - t2
+            yield obs, row_values(draw, g, unit=unit, member=member, sign=s, snr=snr)

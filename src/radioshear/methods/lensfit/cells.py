@@ -16,7 +16,8 @@ from ...constants import SPEED_OF_LIGHT
 from ...errors import ConfigError
 from .params import DEFAULT_PARAMS, LensfitParams
 
-__all__ = ["Cells", "reduce_visibilities", "pixel_window", "shear_quadratic_form"]
+__all__ = ["Cells", "CellLayout", "reduce_visibilities", "reduce_with_layout", "pixel_window",
+           "shear_quadratic_form"]
 
 
 
@@ -194,6 +195,32 @@ def pixel_window(u, v, pixel_rad, *, params: LensfitParams = DEFAULT_PARAMS):
     return pw, aptr, au, av, apw
 
 
+@dataclasses.dataclass(frozen=True)
+class CellLayout:
+    """Where :func:`reduce_visibilities` put its cells: the dense nested grid's shape
+    (``du0, eps, nlev, n0, n1``, as :func:`~.kernels.grid_half_plane`) and ``index``, the
+    dense index of every cell (shape (ncell,), int64, in the order of :class:`Cells`)."""
+
+    du0: float
+    eps: float
+    nlev: int
+    n0: int
+    n1: int
+    index: np.ndarray
+
+    @property
+    def dense_size(self) -> int:
+        """Rows of the dense grid (every level)."""
+        return (self.n0 + 1) * (2 * self.n0 + 1) \
+            + (self.nlev - 1) * (self.n1 + 1) * (2 * self.n1 + 1)
+
+    def dense_to_cell(self) -> np.ndarray:
+        """Shape (dense_size,), int64: the cell of each dense row, -1 where none."""
+        out = np.full(self.dense_size, -1, np.int64)
+        out[self.index] = np.arange(self.index.size)
+        return out
+
+
 def reduce_visibilities(vis, *, du: float, l0: float = 0.0, m0: float = 0.0,
                         pixel_rad: float | None = None, k_min: float = 1e3,
                         params: LensfitParams = DEFAULT_PARAMS) -> Cells:
@@ -224,6 +251,14 @@ def reduce_visibilities(vis, *, du: float, l0: float = 0.0, m0: float = 0.0,
     -------
     Cells
     """
+    return reduce_with_layout(vis, du=du, l0=l0, m0=m0, pixel_rad=pixel_rad, k_min=k_min,
+                              params=params)[0]
+
+
+def reduce_with_layout(vis, *, du: float, l0: float = 0.0, m0: float = 0.0,
+                       pixel_rad: float | None = None, k_min: float = 1e3,
+                       params: LensfitParams = DEFAULT_PARAMS) -> tuple[Cells, CellLayout]:
+    """:func:`reduce_visibilities`, and the :class:`CellLayout` of its cells."""
     from .kernels import grid_half_plane, max_abs_uv
 
     if not (np.isfinite(du) and du > 0):
@@ -270,8 +305,9 @@ def reduce_visibilities(vis, *, du: float, l0: float = 0.0, m0: float = 0.0,
     scatter = float(np.sum(a[3] - w * (d.real**2 + d.imag**2)))
     c = np.ascontiguousarray
     pw, aptr, au, av, apw = pixel_window(u, v, pixel_rad, params=params)
-    return Cells(u=c(u), v=c(v), cuu=c(cuu), cuv=c(cuv), cvv=c(cvv), w=c(w), data=c(d),
-                 pw=c(pw), du=float(du), aptr=aptr, au=c(au), av=c(av), apw=c(apw),
-                 scatter=scatter,
-                 l0=float(l0), m0=float(m0), n_used=int(n_used), n_flagged=int(n_flag),
-                 n_nonfinite=int(n_bad))
+    cells = Cells(u=c(u), v=c(v), cuu=c(cuu), cuv=c(cuv), cvv=c(cvv), w=c(w), data=c(d),
+                  pw=c(pw), du=float(du), aptr=aptr, au=c(au), av=c(av), apw=c(apw),
+                  scatter=scatter, l0=float(l0), m0=float(m0), n_used=int(n_used),
+                  n_flagged=int(n_flag), n_nonfinite=int(n_bad))
+    return cells, CellLayout(du0=float(du), eps=float(eps), nlev=int(nlev), n0=int(n0),
+                             n1=int(n1), index=idx.astype(np.int64))

@@ -55,6 +55,51 @@ _TWO_PI = 2.0 * math.pi
 _C_LIGHT = 299_792_458.0  # m/s, == constants.SPEED_OF_LIGHT (kept local for numba)
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _levels(du0, nlev, n0, n1):
+    """Per level: cell side, its inverse, offset of the level in the dense grid, half-width."""
+    size0 = (n0 + 1) * (2 * n0 + 1)
+    size1 = (n1 + 1) * (2 * n1 + 1)
+    dus = np.empty(nlev)
+    inv = np.empty(nlev)
+    offs = np.empty(nlev, np.int64)
+    ns = np.empty(nlev, np.int64)
+    for j in range(nlev):
+        dus[j] = du0 / 2.0**j
+        inv[j] = 1.0 / dus[j]
+        offs[j] = 0 if j == 0 else size0 + (j - 1) * size1
+        ns[j] = n0 if j == 0 else n1
+    return dus, inv, offs, ns
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _locate(u, v, thr0, nlev, inv, offs, ns):
+    """The cell of a sample at ``(u, v)`` (:func:`grid_half_plane`'s rule).
+
+    Returns ``(k, fold, lev, iu, iv)``: the dense index (-1 outside the grid), whether the
+    sample is mirrored into the upper half plane (``k → -k``), its level and the cell's
+    integer coordinates (after the fold).  Folding is by cell: a cell of the lower half
+    plane is the mirror of one in the upper (``V(-k) = V(k)*``), so the folded grid is as
+    symmetric as the full one.
+    """
+    ka = max(abs(u), abs(v))
+    lev = 0
+    thr = thr0
+    while ka < thr and lev < nlev - 1:
+        thr *= 0.5
+        lev += 1
+    n = ns[lev]
+    iu = int(math.floor(u * inv[lev] + 0.5))
+    iv = int(math.floor(v * inv[lev] + 0.5))
+    fold = iv < 0 or (iv == 0 and iu < 0)
+    if fold:
+        iu = -iu
+        iv = -iv
+    if iu < -n or iu > n or iv > n:
+        return -1, fold, lev, iu, iv
+    return offs[lev] + iv * (2 * n + 1) + iu + n, fold, lev, iu, iv
+
+
 @numba.njit(cache=True, nogil=True)
 def grid_half_plane(uvw_m, freq_hz, vis, sigma, du0, eps, nlev, n0, n1, l0, m0, nm1, rotate,
                     acc):
@@ -104,17 +149,7 @@ def grid_half_plane(uvw_m, freq_hz, vis, sigma, du0, eps, nlev, n0, n1, l0, m0, 
     n_flag = 0
     n_bad = 0
     n_out = 0
-    size0 = (n0 + 1) * (2 * n0 + 1)
-    size1 = (n1 + 1) * (2 * n1 + 1)
-    dus = np.empty(nlev)
-    inv = np.empty(nlev)
-    offs = np.empty(nlev, np.int64)
-    ns = np.empty(nlev, np.int64)
-    for j in range(nlev):
-        dus[j] = du0 / 2.0**j
-        inv[j] = 1.0 / dus[j]
-        offs[j] = 0 if j == 0 else size0 + (j - 1) * size1
-        ns[j] = n0 if j == 0 else n1
+    dus, inv, offs, ns = _levels(du0, nlev, n0, n1)
     thr0 = du0 / eps  # level 0 for |k|_∞ ≥ thr0, level j for thr0/2^j > |k|_∞ ≥ thr0/2^(j+1)
     for c in range(nchan):
         f = freq_hz[c] / _C_LIGHT
@@ -141,28 +176,15 @@ def grid_half_plane(uvw_m, freq_hz, vis, sigma, du0, eps, nlev, n0, n1, l0, m0, 
                 t = dre * cs - dim * sn
                 dim = dre * sn + dim * cs
                 dre = t
-            ka = max(abs(u), abs(v))
-            lev = 0
-            thr = thr0
-            while ka < thr and lev < nlev - 1:
-                thr *= 0.5
-                lev += 1
-            n = ns[lev]
-            du = dus[lev]
-            iu = int(math.floor(u * inv[lev] + 0.5))
-            iv = int(math.floor(v * inv[lev] + 0.5))
-            # fold by cell: a cell of the lower half plane is the mirror of one in the upper
-            # (V(-k) = V(k)*), so the folded grid is as symmetric as the full one
-            if iv < 0 or (iv == 0 and iu < 0):
-                iu = -iu
-                iv = -iv
+            k, fold, lev, iu, iv = _locate(u, v, thr0, nlev, inv, offs, ns)
+            if fold:
                 u = -u
                 v = -v
                 dim = -dim
-            if iu < -n or iu > n or iv > n:
+            if k < 0:
                 n_out += 1
                 continue
-            k = offs[lev] + iv * (2 * n + 1) + iu + n
+            du = dus[lev]
             w = 1.0 / (s * s)
             du_ = u - iu * du
             dv_ = v - iv * du

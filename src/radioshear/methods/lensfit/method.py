@@ -167,8 +167,39 @@ class LensFit(ShapeMethod):
         return reduce_visibilities(vis, du=self.du, l0=l0, m0=m0, pixel_rad=pixel_rad,
                                    k_min=self.k_min, params=self.params)
 
+    # -- the fast visibility path of a pointing -------------------------------------------
+    has_fast_path = True
+
+    def fast_pointing(self, *, uvw_m, freq_hz, sigma, pixel_scale_arcsec: float,
+                      image_size: int, extras: bool = False):
+        """This method on a pointing's fast visibility path (:mod:`.fieldcells`).
+
+        Parameters
+        ----------
+        uvw_m : ndarray, shape (nrow, 3), metres
+        freq_hz : ndarray, shape (nchan,)
+        sigma : ndarray, shape (nrow,) or (nrow, nchan), Jy
+        pixel_scale_arcsec : float
+            Pixel scale of the sky models (their pixel window is modelled).
+        image_size : int
+            Side of the sky models, pixels.
+        extras : bool
+            Fill ``ShapeResult.extra`` completely (:meth:`fit_cells`).
+
+        Returns
+        -------
+        CellPath
+        """
+        from .fieldcells import CellPath, FieldCells
+
+        cells = FieldCells(uvw_m, freq_hz, sigma, du=self.du, k_min=self.k_min,
+                           pixel_scale_rad=pixel_scale_arcsec * ARCSEC_TO_RAD,
+                           image_size=image_size, params=self.params)
+        return CellPath(self, cells, extras=extras)
+
     # -- the fit of one facet --------------------------------------------------------------
-    def fit_cells(self, cells: Cells, *, t_grid: float = 0.0, regrid=None) -> FitResult:
+    def fit_cells(self, cells: Cells, *, t_grid: float = 0.0, regrid=None,
+                  extras: bool = True) -> FitResult:
         """Fit one source on its reduced cells.
 
         Parameters
@@ -179,6 +210,9 @@ class LensFit(ShapeMethod):
             Seconds spent gridding (reported in ``extra``).
         regrid : callable ``(l0, m0) -> Cells`` or None
             Re-grids rotated to new direction cosines when the fitted offset is large.
+        extras : bool
+            False: skip what only fills ``extra`` (the posterior when the estimator is
+            ``"ml"``, whatever ``both`` says); e1, e2, errors, weight and flag are the same.
 
         Returns
         -------
@@ -198,7 +232,7 @@ class LensFit(ShapeMethod):
         extra["t_ml_s"] = time.perf_counter() - t1
         flag |= self._ml_extra(fit, cells, extra)
         post = None
-        if (self.options["estimator"] == "mean" or self.options["both"]) \
+        if (self.options["estimator"] == "mean" or (self.options["both"] and extras)) \
                 and not (flag & Flag.NO_SIGNAL):
             post = self._posterior(fit, cells, extra)
         p = fit.params
