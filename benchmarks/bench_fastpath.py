@@ -61,13 +61,21 @@ def noise_free(a) -> None:
                 t_fast += t1 - t0
                 t_full += t2 - t1
                 rows.append((fast.e1, fast.e2, full.e1, full.e2, full.e1_err, full.e2_err,
-                             fast.flag, full.flag, snr, snr_full, g.hlr_arcsec, g.sersic_n))
+                             fast.flag, full.flag, snr, snr_full, g.hlr_arcsec, g.sersic_n,
+                             s * draw.gamma[0], s * draw.gamma[1]))
     r = np.array(rows, float)
     ok = (r[:, 6] == 0) & (r[:, 7] == 0)
     d1 = np.abs(r[ok, 0] - r[ok, 2]) / r[ok, 4]
     d2 = np.abs(r[ok, 1] - r[ok, 3]) / r[ok, 5]
     dsnr = r[:, 8] / r[:, 9] - 1
     n = len(r)
+    # what the cell-level expansion costs in M: the slope of (fast - full) on the applied
+    # shear, from the ±γ images of each galaxy (rows in +, - order)
+    de = r[:, 0:2] - r[:, 2:4]
+    gam = r[:, 12:14]
+    both = ok[0::2] & ok[1::2]
+    dm = [float(np.sum((de[0::2, a] - de[1::2, a])[both] * gam[0::2, a][both])
+                / np.sum(2 * gam[0::2, a][both] ** 2)) for a in range(2)]
     print(f"### Fast path against full path, noise-free ({n} galaxy images: {a.fields} fields "
           f"x {a.per_field} galaxies x ±γ, seed {a.seed}, config {a.config or 'default'})\n")
     print(f"Command: `.venv/bin/python benchmarks/bench_fastpath.py noise-free --fields "
@@ -80,6 +88,8 @@ def noise_free(a) -> None:
     print(f"| abs(Δe1) / σ(e1) | {np.median(d1):.2e} | {d1.max():.2e} |")
     print(f"| abs(Δe2) / σ(e2) | {np.median(d2):.2e} | {d2.max():.2e} |")
     print(f"| SNR fast / full - 1 | {np.median(dsnr):.2e} | {dsnr.min():.2e} (min) |")
+    print(f"\nWhat the expansion costs in M (slope of fast - full on the applied shear): "
+          f"ΔM₁ = {dm[0]:+.1e}, ΔM₂ = {dm[1]:+.1e}.")
     print(f"\nFlags: fast {int(np.sum(r[:, 6] != 0))}, full {int(np.sum(r[:, 7] != 0))}, "
           f"differing {int(np.sum(r[:, 6] != r[:, 7]))} of {n}.  Seconds per image "
           f"(model into cells + fit | predict + reduce + fit, noise-free, no render): fast "

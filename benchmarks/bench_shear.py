@@ -185,7 +185,9 @@ def cmd_efficiency(a):
           f"per image {1e3 * cpu1 / n:.2f} ms (1 worker) and {1e3 * cpu2 / n:.2f} ms "
           f"(2 workers); the 2 workers were busy {busy2:.1f} worker-seconds in "
           f"{t2:.1f} s ({busy2 / t2:.2f} workers on average), and got "
-          f"{cpu2 / busy2:.0%} of a core while busy (the rest went to other jobs).")
+          f"{cpu2 / busy2:.0%} of a core while busy (the rest went to other jobs).\n")
+    for w in (1, 2):
+        print(throughput_markdown(*res[w]))
 
 
 def cmd_markdown(a):
