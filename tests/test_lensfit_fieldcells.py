@@ -230,3 +230,30 @@ def test_shear_command_runs_lensfit_on_cells_and_refuses_cells_for_image_methods
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--vis-path" in err[0] and "Traceback" not in err[0]
     assert not bad.exists()
+
+
+def test_flagged_rows_and_several_channels(tiny_cfg):
+    """Flags (σ = inf) and a multi-channel band: the same cells as the full reduction, and
+    cell means within the order-4 bound."""
+    import dataclasses
+
+    from radioshear.telescope import instrument
+
+    cfg = dataclasses.replace(tiny_cfg, telescope=dataclasses.replace(tiny_cfg.telescope,
+                                                                      n_channels=3))
+    inst = instrument(cfg.telescope)
+    cov = inst.coverage(np.deg2rad(-45.0))
+    sigma = np.broadcast_to(inst.sigma_rows()[:, None], (cov.uvw_m.shape[0], 3)).copy()
+    sigma[::7, 1] = np.inf
+    lf = get_method("lensfit")
+    pix = cfg.imaging.pixel_scale_arcsec * ARCSEC_TO_RAD
+    n = cfg.imaging.image_size
+    fc = FieldCells(cov.uvw_m, inst.freq_hz, sigma, du=lf.du, k_min=lf.k_min,
+                    pixel_scale_rad=pix, image_size=n)
+    s = types.SimpleNamespace(cov=cov, inst=inst, pix=pix, n=n, sigma=sigma, lf=lf, cfg=cfg)
+    model = _model(s, _galaxy())
+    exact, _ = _exact(s, model)
+    assert exact.n_flagged == fc.template.n_flagged > 0
+    np.testing.assert_array_equal(fc.template.w, exact.w)
+    cells, snr = fc.cells(model, None)
+    assert float(np.sum(exact.w * np.abs(cells.data - exact.data) ** 2)) / snr**2 < 4e-12
