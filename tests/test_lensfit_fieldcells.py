@@ -257,3 +257,41 @@ def test_flagged_rows_and_several_channels(tiny_cfg):
     np.testing.assert_array_equal(fc.template.w, exact.w)
     cells, snr = fc.cells(model, None)
     assert float(np.sum(exact.w * np.abs(cells.data - exact.data) ** 2)) / snr**2 < 4e-12
+
+
+@pytest.mark.slow
+def test_noisy_estimates_scatter_as_on_the_full_path(setup):
+    """End to end through the fit: with noise, (e - e_noise-free) / σ has unit variance on
+    both paths (the cell noise has the law of reduced visibility noise), and the two
+    paths' reported σ agree (fixed seeds; 24 galaxy images, 48 values per path; 4σ
+    bounds of a χ²₄₈)."""
+    from radioshear.observation import draw_noise
+    from radioshear.simulate import FieldPointing
+
+    s = setup
+    lf = s.lf
+    path = lf.fast_pointing(uvw_m=s.cov.uvw_m, freq_hz=s.inst.freq_hz, sigma=s.sigma,
+                            pixel_scale_arcsec=s.cfg.imaging.pixel_scale_arcsec,
+                            image_size=s.n)
+    fp = FieldPointing(s.cfg, np.deg2rad(-30.0), visibilities=True)
+    rng_fast, rng_full = np.random.default_rng(11), np.random.default_rng(12)
+    pops = np.random.default_rng(13)
+    z = {"fast": [], "full": []}
+    sig_ratio = []
+    for _ in range(24):
+        gal = _galaxy(hlr=pops.uniform(0.3, 0.9), n=pops.uniform(0.7, 2.0),
+                      g=tuple(pops.uniform(-0.4, 0.4, 2)))
+        model = _model(s, gal)
+        truth, _ = path.measure(model, None)
+        fast, _ = path.measure(model, path.draw_noise(rng_fast))
+        obs, _ = fp.observe_galaxy(model, draw_noise(rng_full, s.sigma, len(s.inst.freq_hz)))
+        full = lf.measure(obs)
+        assert fast.flag == full.flag == truth.flag == 0
+        for name, r in (("fast", fast), ("full", full)):
+            z[name] += [(r.e1 - truth.e1) / r.e1_err, (r.e2 - truth.e2) / r.e2_err]
+        sig_ratio.append(fast.e1_err / full.e1_err)
+    for name, v in z.items():
+        chi2 = float(np.sum(np.square(v)))
+        assert 48 - 4 * np.sqrt(96) < chi2 < 48 + 4 * np.sqrt(96), (name, chi2)
+    # σ comes from the Fisher matrix at the fit: the same data law, the same σ to ~1/SNR
+    assert np.median(sig_ratio) == pytest.approx(1.0, abs=0.05)
