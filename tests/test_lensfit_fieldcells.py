@@ -261,10 +261,14 @@ def test_flagged_rows_and_several_channels(tiny_cfg):
 
 @pytest.mark.slow
 def test_noisy_estimates_scatter_as_on_the_full_path(setup):
-    """End to end through the fit: with noise, (e - e_noise-free) / σ has unit variance on
+    """End to end through the fit: with noise, (e - e_noise-free) / σ scatters alike on
     both paths (the cell noise has the law of reduced visibility noise), and the two
-    paths' reported σ agree (fixed seeds; 24 galaxy images, 48 values per path; 4σ
-    bounds of a χ²₄₈)."""
+    paths' reported σ agree (fixed seeds; 24 galaxy images, 48 values per path).
+
+    On this 1 h track (SNR ~ 70) lensfit's σ is ~15 % low on both paths: χ²/N = 1.36
+    (fast) and 1.34 (full) over 300 values (same galaxies, other seeds).  The bounds: the
+    ratio of the two χ²₄₈ inside [0.40, 2.5] (F(48, 48) puts 99.9 % in [0.38, 2.65]).
+    """
     from radioshear.observation import draw_noise
     from radioshear.simulate import FieldPointing
 
@@ -290,8 +294,8 @@ def test_noisy_estimates_scatter_as_on_the_full_path(setup):
         for name, r in (("fast", fast), ("full", full)):
             z[name] += [(r.e1 - truth.e1) / r.e1_err, (r.e2 - truth.e2) / r.e2_err]
         sig_ratio.append(fast.e1_err / full.e1_err)
-    for name, v in z.items():
-        chi2 = float(np.sum(np.square(v)))
-        assert 48 - 4 * np.sqrt(96) < chi2 < 48 + 4 * np.sqrt(96), (name, chi2)
+    chi2 = {name: float(np.sum(np.square(v))) for name, v in z.items()}
+    assert 0.4 < chi2["fast"] / chi2["full"] < 2.5, chi2
+    assert all(0.6 * 48 < v < 2.5 * 48 for v in chi2.values()), chi2
     # σ comes from the Fisher matrix at the fit: the same data law, the same σ to ~1/SNR
     assert np.median(sig_ratio) == pytest.approx(1.0, abs=0.05)
