@@ -50,6 +50,14 @@ def int_arg(lo: int | None = None):
     return parse
 
 
+def _int_or_auto(text: str):
+    """An argparse type: ``auto`` or an integer >= 1."""
+    return text if text == "auto" else int_arg(1)(text)
+
+
+_int_or_auto.__name__ = "integer or auto"
+
+
 def json_object(text: str) -> dict:
     """An argparse type: a JSON object (``'{"estimator": "KSB"}'``)."""
     try:
@@ -105,11 +113,14 @@ def load_config(path):
     return load(path)
 
 
-def add_execution(p, *, shard_help: str | None = None, shard_default: int | None = None):
-    """``--workers``, ``--scheduler``, ``--no-progress`` (and ``--shard-size``)."""
+def add_execution(p, *, shard_help: str | None = None, shard_default: int | None = None,
+                  shard_auto: bool = False):
+    """``--workers``, ``--scheduler``, ``--no-progress`` (and ``--shard-size``, which
+    takes ``auto`` too with ``shard_auto``)."""
     p.add_argument("--workers", type=int_arg(1), default=1,
                    help="local Dask worker processes (1: in this process)")
     p.add_argument("--scheduler", help="address of an existing Dask scheduler")
     if shard_help is not None:
-        p.add_argument("--shard-size", type=int_arg(1), default=shard_default, help=shard_help)
+        p.add_argument("--shard-size", type=_int_or_auto if shard_auto else int_arg(1),
+                       default=shard_default, help=shard_help)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -47,7 +47,9 @@ def add_parsers(sub) -> None:
                         "cells built once per field, noise drawn per cell); 'full', every "
                         "visibility simulated (the reference); 'auto' (default): cells "
                         "when the method has them")
-    add_execution(s, shard_help="fields per shard (1)", shard_default=1)
+    add_execution(s, shard_help="fields per shard (1); auto: 16 shards per worker, or "
+                                "the size a resumed run recorded", shard_default=1,
+                  shard_auto=True)
 
 
 def _fmt(v, err, scale):

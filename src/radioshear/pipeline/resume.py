@@ -34,7 +34,7 @@ from ..errors import OutputError
 from ..io.atomic import remove_stale_partials, to_jsonable
 
 __all__ = ["manifest_matches", "prepare_run_dir", "KINDS", "kind_of", "removed_if_failed",
-           "check_telescope", "remove_output"]
+           "check_telescope", "remove_output", "recorded"]
 
 MANIFEST = "manifest.json"
 
@@ -51,6 +51,16 @@ def kind_of(path) -> str | None:
     except (OSError, ValueError):
         return None
     return KINDS.get(old.get("format")) if isinstance(old, dict) else None
+
+
+def recorded(path, key: str, *, fmt: str):
+    """The value ``key`` of the manifest of run directory ``path`` when it is a run of
+    format ``fmt`` (its ``"format"``), else None."""
+    try:
+        old = json.loads((Path(path) / MANIFEST).read_text("utf-8"))
+    except (OSError, ValueError):
+        return None
+    return old.get(key) if isinstance(old, dict) and old.get("format") == fmt else None
 
 
 def manifest_matches(path, manifest: dict, *, ignore=()) -> bool:

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..config import SimulationConfig
 from ..errors import ConfigError
+from .executor import AUTO, resolve_shard_size
 
 __all__ = ["SimulationRun", "ShearRun", "BenchRun", "MAX_IMAGES"]
 
@@ -148,8 +149,10 @@ class ShearRun:
     vis_path : {"auto", "cells", "full"}
         How a visibility method gets its data (:data:`radioshear.pipeline.fields.VIS_PATHS`;
         ``"auto"``: its fast path when it has one).  Image methods ignore it.
-    shard_size : int
-        Fields per shard (and per task), >= 1.
+    shard_size : int or "auto"
+        Fields per shard (and per task), >= 1; ``"auto"``: resolved when the run starts
+        (:func:`~radioshear.pipeline.executor.resolve_shard_size`: the size a resumed run
+        recorded, else 16 shards per worker), and the manifest records the resolved size.
     n_boot : int
         Bootstrap resamples (fields, and units), >= 2.
     overwrite : bool
@@ -171,7 +174,7 @@ class ShearRun:
     shear_max: float = 0.1
     config: SimulationConfig | None = None
     vis_path: str = "auto"
-    shard_size: int = 1
+    shard_size: int | str = 1
     n_boot: int = 1000
     overwrite: bool = False
     plots: bool = True
@@ -204,7 +207,8 @@ class ShearRun:
         if not (isinstance(s, (int, float)) and not isinstance(s, bool) and math.isfinite(s)
                 and 0 < s < 1):
             raise ConfigError("shear_max", s, "a number in (0, 1)")
-        _check_int("shard_size", self.shard_size, 1)
+        if self.shard_size != AUTO:
+            resolve_shard_size(self.shard_size, n_items=self.n_fields)  # int >= 1 or raises
         _check_int("n_boot", self.n_boot, 2)
         if self.config.imaging.wgridding:
             raise ConfigError("imaging.wgridding", True,

@@ -55,9 +55,9 @@ import numpy as np
 from ..errors import ConfigError, DatasetError
 from ..io import shear_run as fmt
 from ..io.atomic import to_jsonable, write_json
+from .executor import AUTO, resolve_shard_size, run_tasks
 from .executor import local_worker_environ as _local_worker_environ  # noqa: F401
-from .executor import run_tasks
-from .resume import check_telescope, prepare_run_dir, remove_output, removed_if_failed
+from .resume import check_telescope, prepare_run_dir, recorded, remove_output, removed_if_failed
 from .runs import ShearRun
 
 __all__ = ["ShearRun", "run_shear", "shear_shard", "load_rows", "summarise"]
@@ -247,11 +247,25 @@ def run_shear(run: ShearRun) -> dict:
     if not isinstance(run, ShearRun):
         raise ConfigError("run", run, "a ShearRun")
     t_start = time.perf_counter()
+    run = _with_shard_size(run)
     resolved = resolve_options(run)
     resolved_vis_path(run)  # a method without a fast path refuses vis_path="cells" here
     check_telescope(run.config)
     with removed_if_failed(run.out):
         return _run_shear(run, resolved, t_start)
+
+
+def _with_shard_size(run: ShearRun) -> ShearRun:
+    """``run`` with an automatic shard size resolved: the size the run in ``run.out``
+    recorded (a resumed run keeps its shards), else 16 shards per worker."""
+    import dataclasses
+
+    if run.shard_size != AUTO:
+        return run
+    size = resolve_shard_size(AUTO, n_items=run.n_fields, workers=run.workers,
+                              scheduler=run.scheduler,
+                              recorded=recorded(run.out, "shard_size", fmt=FORMAT_NAME))
+    return dataclasses.replace(run, shard_size=size)
 
 
 def _run_shear(run: ShearRun, resolved: dict, t_start: float) -> dict:
