@@ -94,8 +94,9 @@ class RunTrace:
     seconds until tasks could be submitted (cluster start and connection); ``wall_s`` the
     whole call, ``close_s`` of which closing the client and cluster; ``main_cpu_s`` this
     process's CPU seconds in the call; ``tasks`` one :class:`TaskTime` per task, in task
-    order; ``peak_rss`` the peak resident memory (bytes, ``ru_maxrss``) of every worker
-    process (of this process in process), asked after the last task.
+    order; ``peak_rss`` the peak resident memory (bytes, ``ru_maxrss``) and
+    ``process_cpu_s`` the CPU seconds since it started of every worker process (of this
+    process in process), asked after the last task.
     """
 
     mode: str
@@ -106,6 +107,7 @@ class RunTrace:
     main_cpu_s: float = 0.0
     tasks: list = dataclasses.field(default_factory=list)
     peak_rss: dict = dataclasses.field(default_factory=dict)
+    process_cpu_s: dict = dataclasses.field(default_factory=dict)
 
 
 _TRACES: contextvars.ContextVar = contextvars.ContextVar("radioshear_traces", default=None)
@@ -278,7 +280,7 @@ def _run_here(fn, tasks, bar, trace: RunTrace, t0: float) -> list:
         results.append(value)
         trace.tasks.append(_task_time(timing, t0))
         bar.update()
-    trace.peak_rss = {_process_name(): _peak_rss()}
+    trace.peak_rss, trace.process_cpu_s = _split({_process_name(): _usage()})
     return results
 
 
@@ -306,7 +308,7 @@ def _run_dask(fn, tasks, workers, scheduler, bar, trace: RunTrace, t0: float) ->
                 times[i] = _task_time(timing, t0)
                 bar.update()
             trace.tasks = times
-            trace.peak_rss = client.run(_peak_rss)
+            trace.peak_rss, trace.process_cpu_s = _split(client.run(_usage))
             trace.workers = len(trace.peak_rss)
             return results
         finally:
@@ -360,10 +362,17 @@ def _process_name() -> str:
     return f"{socket.gethostname()}:{os.getpid()}"
 
 
-def _peak_rss() -> int:
-    """This process's peak resident memory in bytes (``ru_maxrss``, KiB on Linux)."""
+def _usage() -> tuple[int, float]:
+    """This process's peak resident memory in bytes (``ru_maxrss``, KiB on Linux) and its
+    CPU seconds so far."""
     import resource
     import sys
 
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return int(peak if sys.platform == "darwin" else peak * 1024)
+    use = resource.getrusage(resource.RUSAGE_SELF)
+    peak = use.ru_maxrss if sys.platform == "darwin" else use.ru_maxrss * 1024
+    return int(peak), float(use.ru_utime + use.ru_stime)
+
+
+def _split(usage: dict) -> tuple[dict, dict]:
+    """``{process: (rss, cpu)}`` as ``({process: rss}, {process: cpu})``."""
+    return ({k: v[0] for k, v in usage.items()}, {k: v[1] for k, v in usage.items()})
