@@ -222,6 +222,13 @@ def cmd_run(a, rest) -> None:
     extra = _extra_options(rest)
     results = [_one(a, extra, "w1", workers=1)]
     results.append(_one(a, extra, f"w{a.workers}", workers=a.workers))
+    if a.compare_defaults:  # the same local run with Dask's own settings (as before)
+        saved = executor.LOCAL_DASK_CONFIG
+        executor.LOCAL_DASK_CONFIG = {}
+        try:
+            results.append(_one(a, extra, f"w{a.workers}-dask-defaults", workers=a.workers))
+        finally:
+            executor.LOCAL_DASK_CONFIG = saved
     if a.scheduler:
         results.append(_one(a, extra, "scheduler", scheduler=a.scheduler))
     ref = (results[0]["out"] / "shear.json").read_bytes()
@@ -251,21 +258,12 @@ def _idle_cpu(cluster, seconds: float) -> tuple[float, list]:
 def cmd_overhead(a, rest) -> None:
     if rest:
         raise SystemExit(f"bench_scaleout overhead: unknown options {rest}")
-    import dask
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     rows = []
-    for name in ("Dask defaults", "LOCAL_DASK_CONFIG"):
+    for name, config in (("Dask defaults", {}), ("LOCAL_DASK_CONFIG", None)):
         t0 = time.perf_counter()
-        if name == "Dask defaults":
-            with dask.config.set({f"distributed.nanny.pre-spawn-environ.{k}": v
-                                  for k, v in executor.WORKER_DASK_ENV.items()
-                                  if not k.startswith("DASK_")}):
-                cluster = LocalCluster(n_workers=a.workers, threads_per_worker=1,
-                                       processes=True, dashboard_address=":0",
-                                       silence_logs=40)
-        else:
-            cluster = executor.start_local_cluster(a.workers)
+        cluster = executor.start_local_cluster(a.workers, dask_config=config)
         client = Client(cluster)
         start = time.perf_counter() - t0
         main, kids = _idle_cpu(cluster, a.seconds)
@@ -298,6 +296,8 @@ def main(argv=None) -> None:
     p.add_argument("--config", default=None, help="TOML simulation configuration")
     p.add_argument("--workers", type=int, default=2, help="local Dask workers (2)")
     p.add_argument("--scheduler", default=None, help="also run on this Dask scheduler")
+    p.add_argument("--compare-defaults", action="store_true",
+                   help="also run the local workers with Dask's default settings")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--out", required=True)
     q = sub.add_parser("overhead", help="CPU of an idle local cluster")

@@ -183,9 +183,9 @@ def _connect(scheduler: str, *, timeout: float = 30.0):
 
 
 @contextlib.contextmanager
-def local_worker_environ():
-    """Start local Dask workers with :data:`LOCAL_DASK_CONFIG`, one BLAS/OpenMP thread and
-    without Dask's ``MALLOC_TRIM_THRESHOLD_=65536``.
+def local_worker_environ(dask_config: dict | None = None):
+    """Start local Dask workers with ``dask_config`` (default :data:`LOCAL_DASK_CONFIG`),
+    one BLAS/OpenMP thread and without Dask's ``MALLOC_TRIM_THRESHOLD_=65536``.
 
     With that variable glibc stops adapting its mmap threshold, so every array above 128 kB
     (each galaxy's 2N x 2N FFT buffers, noise tiles) is a fresh mmap with page faults: it
@@ -218,7 +218,8 @@ def local_worker_environ():
                 "distributed.worker", "distributed.core", "distributed.http.proxy")})
             quiet = {"logging": levels}
         with dask.config.set({f"distributed.nanny.pre-spawn-environ.{name}": None, **env,
-                              **LOCAL_DASK_CONFIG, **quiet}):
+                              **(LOCAL_DASK_CONFIG if dask_config is None else dask_config),
+                              **quiet}):
             yield
     finally:
         if saved is not None:
@@ -227,14 +228,16 @@ def local_worker_environ():
             os.environ.pop(name, None)
 
 
-def start_local_cluster(workers: int):
+def start_local_cluster(workers: int, *, dask_config: dict | None = None):
     """A ``distributed.LocalCluster`` of ``workers`` single-threaded worker processes,
-    started under :func:`local_worker_environ` (close it when done)."""
+    started under :func:`local_worker_environ` with ``dask_config`` (default
+    :data:`LOCAL_DASK_CONFIG`; ``{}``: Dask's defaults, for comparison); close it when
+    done."""
     from distributed import LocalCluster
 
     # ":0": the scheduler's HTTP server on a free port, so that two local clusters on one
     # machine never collide on 8787
-    with local_worker_environ():
+    with local_worker_environ(dask_config):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                             dashboard_address=":0", silence_logs=_silence_level())
 
