@@ -160,10 +160,10 @@ def markdown(a, results: list, same: dict) -> str:
              f"({-(-a.fields // r1['shard_size'])} shards); {_machine()}; "
              f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
              f"`{' '.join([Path(sys.executable).name, *sys.argv])}`", "",
-             "| run | wall s | efficiency | start-up s | close s | busy worker-s | CPU s "
-             "(tasks) | main CPU s | all CPU s (CPU efficiency) | peak RSS per worker (MB) "
-             "| load before → after |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| run | wall s | efficiency | start-up s | close s | serial s | busy "
+             "worker-s | CPU s (tasks) | main CPU s | workers' other CPU s | all CPU s (CPU "
+             "efficiency) | peak RSS per worker (MB) | load before → after |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         tr = r["trace"]
         w = max(1, tr.workers)
@@ -171,11 +171,19 @@ def markdown(a, results: list, same: dict) -> str:
         busy = sum(t.end_s - t.start_s for t in tr.tasks)
         cpu = sum(t.cpu_s for t in tr.tasks)
         rss = ", ".join(f"{v / MB:.0f}" for v in sorted(tr.peak_rss.values()))
+        other = sum(tr.process_cpu_s.values()) - cpu if tr.mode == "local" else 0.0
         lines.append(f"| {r['name']} ({tr.mode}, {w} worker{'s' if w > 1 else ''}) | "
                      f"{r['wall_s']:.1f} | {eff:.1%} | {tr.startup_s:.2f} | {tr.close_s:.2f}"
-                     f" | {busy:.1f} | {cpu:.1f} | {tr.main_cpu_s:.1f} | {r['cpu_s']:.1f} "
+                     f" | {r['wall_s'] - tr.wall_s:.1f} | {busy:.1f} | {cpu:.1f} | "
+                     f"{tr.main_cpu_s:.1f} | {other:.1f} | {r['cpu_s']:.1f} "
                      f"({r1['cpu_s'] / r['cpu_s']:.1%}) | {rss} | "
                      f"{r['load'][0]} → {r['load'][1]} |")
+    lines.append("")
+    lines.append("Efficiency t1 / (w tw); serial: run_shear outside the tasks (set-up, "
+                 "statistics, figures); main CPU: this process while the tasks ran; workers' "
+                 "other CPU: worker processes outside tasks (start-up, imports of Dask, "
+                 "Dask's own work); all CPU: everything, CPU efficiency = all CPU of w1 / "
+                 "of this run (robust to other jobs' load, blind to idle time).")
     lines.append("")
     for r in results[1:]:
         d = decompose(r1, r)
