@@ -216,3 +216,48 @@ def test_run_tasks_traces_in_process():
     assert list(trace.peak_rss) == list(trace.process_cpu_s) == [executor._process_name()]
     assert executor.run_tasks(pow, [(2, 2)], progress=False) == [4]  # outside: no trace
     assert len(traces) == 1
+
+
+def _worker_settings():
+    import dask
+
+    return (dask.config.get("distributed.worker.profile.enabled"),
+            dask.config.get("distributed.admin.tick.interval"),
+            os.environ.get("OMP_NUM_THREADS"), os.environ.get("MALLOC_TRIM_THRESHOLD_"))
+
+
+def test_local_clusters_run_without_dask_periodic_overhead():
+    from distributed import Client
+
+    cluster = executor.start_local_cluster(1)
+    try:
+        with Client(cluster) as client:
+            (settings,) = client.run(_worker_settings).values()
+            saturation = client.run_on_scheduler(
+                lambda dask_scheduler: dask_scheduler.WORKER_SATURATION)
+    finally:
+        cluster.close()
+    assert settings == (False, "1s", "1", None)
+    assert saturation == 1.0
+    defaults = executor.start_local_cluster(1, dask_config={})  # Dask's own, for comparison
+    try:
+        with Client(defaults) as client:
+            (settings,) = client.run(_worker_settings).values()
+    finally:
+        defaults.close()
+    import dask
+
+    assert settings == (dask.config.get("distributed.worker.profile.enabled"),
+                        dask.config.get("distributed.admin.tick.interval"), "1", None)
+
+
+def test_run_tasks_traces_local_workers():
+    with executor.traced() as traces:
+        assert executor.run_tasks(pow, [(2, k) for k in range(6)], workers=2,
+                                  progress=False) == [2**k for k in range(6)]
+    (trace,) = traces
+    assert trace.mode == "local" and trace.workers == 2 and len(trace.tasks) == 6
+    assert 0 < trace.startup_s <= min(t.start_s for t in trace.tasks)
+    assert max(t.end_s for t in trace.tasks) <= trace.wall_s - trace.close_s + 1e-3
+    assert set(trace.peak_rss) == set(trace.process_cpu_s) and len(trace.peak_rss) == 2
+    assert all(t.worker != executor._process_name() for t in trace.tasks)  # not here
