@@ -18,6 +18,11 @@ Examples (docs/scaleout.md has the figures)::
         --out runs/scaleout-lensfit          # >= 5 minutes on one worker
     .venv/bin/python benchmarks/bench_scaleout.py overhead --seconds 20
 
+Before the timed runs, one field of the job runs untimed in a child process
+(``--no-warm`` skips it): numba compiles lensfit's kernels once per machine into its
+on-disk cache (≈ 10 s CPU on the tiny configuration, 09:32 UTC), and without the warm-up
+the in-process run, which comes first, would pay that alone.
+
 Options that are ShearRun fields but not flags here pass through as ``--name VALUE``
 (``--shear-max 0.05``; a value is read as JSON when it parses, else as a string).
 Everything runs single-threaded per worker (the BLAS/OpenMP thread variables are set to 1
@@ -67,18 +72,38 @@ def _dir_bytes(root: Path) -> tuple[int, int]:
     return total, shards
 
 
+def _shear_run(a, extra: dict, out: Path, **kw) -> ShearRun:
+    """The benchmark's job (``kw`` overrides fields), in the fresh directory ``out``."""
+    from radioshear.config import load_config
+
+    if out.exists():
+        shutil.rmtree(out)
+    args = dict(method=a.method, method_options=a.method_options, n_fields=a.fields,
+                per_field=a.per_field, out=out, seed=a.seed, protocol=a.protocol,
+                ring=a.ring, shard_size=a.shard_size, n_boot=a.bootstrap,
+                config=load_config(a.config), progress=not a.no_progress, **extra)
+    return ShearRun(**{**args, **kw})
+
+
+def _warm(a, extra: dict) -> None:
+    """One field of the job in a child process, untimed: fills the on-disk caches (numba's
+    compiled kernels, the page cache) so that the first timed run does not pay for them
+    alone."""
+    import pickle
+    import subprocess
+
+    run = _shear_run(a, extra, Path(a.out) / "warm", n_fields=1, workers=1, progress=False)
+    path = Path(a.out) / "warm.pickle"
+    path.write_bytes(pickle.dumps(run))
+    code = ("import pickle, sys; from radioshear.pipeline.shear import run_shear; "
+            "run_shear(pickle.loads(open(sys.argv[1], 'rb').read()))")
+    subprocess.run([sys.executable, "-c", code, str(path)], check=True)
+
+
 def _one(a, extra: dict, name: str, **execution) -> dict:
     """Run the job once in ``a.out / name`` (fresh) and return what it measured."""
     out = Path(a.out) / name
-    if out.exists():
-        shutil.rmtree(out)
-    from radioshear.config import load_config
-
-    run = ShearRun(method=a.method, method_options=a.method_options, n_fields=a.fields,
-                   per_field=a.per_field, out=out, seed=a.seed, protocol=a.protocol,
-                   ring=a.ring, shard_size=a.shard_size, n_boot=a.bootstrap,
-                   config=load_config(a.config), progress=not a.no_progress, **extra,
-                   **execution)
+    run = _shear_run(a, extra, out, **execution)
     load0 = _load()
     with executor.traced() as traces:
         t0, c0 = time.perf_counter(), time.process_time()
@@ -228,6 +253,9 @@ def _extra_options(rest: list) -> dict:
 
 def cmd_run(a, rest) -> None:
     extra = _extra_options(rest)
+    Path(a.out).mkdir(parents=True, exist_ok=True)
+    if not a.no_warm:
+        _warm(a, extra)
     results = [_one(a, extra, "w1", workers=1)]
     results.append(_one(a, extra, f"w{a.workers}", workers=a.workers))
     if a.compare_defaults:  # the same local run with Dask's own settings (as before)
@@ -306,6 +334,9 @@ def main(argv=None) -> None:
     p.add_argument("--scheduler", default=None, help="also run on this Dask scheduler")
     p.add_argument("--compare-defaults", action="store_true",
                    help="also run the local workers with Dask's default settings")
+    p.add_argument("--no-warm", action="store_true",
+                   help="skip the untimed one-field run in a child process that fills "
+                        "numba's on-disk cache first")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--out", required=True)
     q = sub.add_parser("overhead", help="CPU of an idle local cluster")
