@@ -20,14 +20,17 @@ Modules
     The population's priors; the marginal likelihood of g and the posterior mean.
 :mod:`.method`
     :class:`LensFit`, the ``lensfit`` shape method.
-:mod:`.field`
-    :func:`fit_field`: several sources of one pointing.
-:mod:`.kernels`
+:mod:`.field`, :mod:`.field_samples`, :mod:`.field_reference`
+    :func:`fit_field`, :func:`fit_field_ms`: several sources of one pointing (the samples
+    prepared once, :class:`FieldSamples`); :func:`fit_field_reference`, the old path.
+:mod:`.kernels`, :mod:`.field_kernels`
     The numba kernels.
 """
 
 from .cells import Cells, pixel_window, reduce_visibilities
-from .field import fit_field, predict_source, radec_to_lm
+from .field import fit_field, fit_field_ms, predict_source, radec_to_lm
+from .field_reference import fit_field_reference
+from .field_samples import FieldSamples, SourceModel
 from .fit import MLFit, fit_ml, initial_guess, logsumexp, node_statistics, normal_equations
 from .method import ESTIMATORS, FitResult, LensFit
 from .params import DEFAULT_PARAMS, LensfitParams
@@ -46,4 +49,5 @@ __all__ = ["LensFit", "LensfitParams", "DEFAULT_PARAMS", "FitResult", "Cells", "
            "pixel_window", "normal_equations", "node_statistics", "initial_guess", "fit_ml",
            "logsumexp", "log_flux_marginal", "alpha_nodes", "log_evidence",
            "log_likelihood_g", "posterior", "lensfit_weight", "population_config",
-           "fit_field", "radec_to_lm", "predict_source", "ESTIMATORS"]
+           "fit_field", "fit_field_ms", "fit_field_reference", "FieldSamples", "SourceModel",
+           "radec_to_lm", "predict_source", "ESTIMATORS"]

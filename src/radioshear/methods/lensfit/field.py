@@ -1,4 +1,12 @@
-"""Several sources of one pointing, each fitted on its own facet (RadioLensfit's faceting)."""
+"""Several sources of one pointing, each fitted on its own facet (RadioLensfit's faceting).
+
+:func:`fit_field` prepares the pointing once (:class:`~.field_samples.FieldSamples`:
+samples sorted by cell, per-antenna phase tables, the residual of the field), subtracts a
+round model of every catalogue source when fluxes and sizes are given, and then reduces
+each source's facet in one pass over the samples; :func:`fit_field_ms` does the same on a
+Measurement Set read once.  :func:`~.field_reference.fit_field_reference` is the old path
+(every visibility re-predicted and re-gridded per source), kept as the reference.
+"""
 
 from __future__ import annotations
 
@@ -10,11 +18,12 @@ import numpy as np
 
 from ...constants import ARCSEC_TO_RAD
 from ...errors import ConfigError
+from .field_samples import FieldSamples, SourceModel
 from ..base import ShapeResult
 from .method import LensFit
 from .params import LensfitParams
 
-__all__ = ["fit_field", "radec_to_lm", "predict_source"]
+__all__ = ["fit_field", "fit_field_ms", "radec_to_lm", "predict_source"]
 
 
 def radec_to_lm(ra_rad, dec_rad, ra0_rad: float, dec0_rad: float):
@@ -73,7 +82,7 @@ def predict_source(vis, params, l_rad: float, m_rad: float,
     return out
 
 
-def _field_inputs(sources, phase_centre, method, n_iter, params) -> tuple[np.ndarray, LensFit]:
+def field_inputs(sources, phase_centre, method, n_iter, params) -> tuple[np.ndarray, LensFit]:
     """Validated ``(l, m)`` positions (nsrc, 2) and the method of :func:`fit_field`."""
     if method is None:
         method = LensFit(params=params)
@@ -82,11 +91,10 @@ def _field_inputs(sources, phase_centre, method, n_iter, params) -> tuple[np.nda
     if params is not None and LensfitParams.from_spec(params) != method.params:
         raise ConfigError("fit_field.params", params,
                           "None or the params of the given method (LensFit(params=...))")
-    if not isinstance(n_iter, int) or n_iter < 1:
-        raise ConfigError("fit_field.n_iter", n_iter, "an integer >= 1")
-    src = np.asarray(sources, float)
-    if src.ndim != 2 or src.shape[1] != 2 or not np.all(np.isfinite(src)):
-        raise ConfigError("fit_field.sources", sources, "an (nsrc, 2) array of finite numbers")
+    if n_iter is not None and (not isinstance(n_iter, int) or isinstance(n_iter, bool)
+                               or n_iter < 1):
+        raise ConfigError("fit_field.n_iter", n_iter, "an integer >= 1 or None")
+    src = _positions(sources)
     if phase_centre is not None:
         l_, m_ = radec_to_lm(src[:, 0], src[:, 1], float(phase_centre[0]),
                              float(phase_centre[1]))
@@ -94,76 +102,228 @@ def _field_inputs(sources, phase_centre, method, n_iter, params) -> tuple[np.nda
     return src, method
 
 
+def _positions(sources) -> np.ndarray:
+    try:
+        src = np.asarray(sources, float)
+    except (TypeError, ValueError):
+        src = np.zeros((0, 0))
+    if src.ndim != 2 or src.shape[1] != 2 or src.shape[0] == 0 or \
+            not np.all(np.isfinite(src)):
+        raise ConfigError("fit_field.sources", sources, "an (nsrc, 2) array of finite numbers")
+    return src
+
+
+def _seeds(src: np.ndarray, flux_jy, scale_arcsec) -> list | None:
+    """Round models of the catalogue (:meth:`SourceModel.round`), or None without one."""
+    if flux_jy is None and scale_arcsec is None:
+        return None
+    out = []
+    for name, val in (("flux_jy", flux_jy), ("scale_arcsec", scale_arcsec)):
+        try:
+            a = np.asarray(val, float)
+        except (TypeError, ValueError):
+            a = np.zeros(0)
+        if a.shape != (len(src),) or not np.all(np.isfinite(a) & (a > 0)):
+            raise ConfigError(f"fit_field.{name}", val,
+                              f"{len(src)} positive finite numbers (one per source; "
+                              "flux_jy and scale_arcsec both or neither)")
+        out.append(a)
+    return [SourceModel.round(f, a, lm[0], lm[1]) for f, a, lm in zip(*out, src, strict=True)]
+
+
+def _pixel(method: LensFit) -> float | None:
+    pw = method.options["pixel_window"]
+    return pw * ARCSEC_TO_RAD if isinstance(pw, (int, float)) else None
+
+
 def fit_field(vis, sources, *, phase_centre=None, method: LensFit | None = None,
-              n_iter: int = 3, params: LensfitParams | dict | None = None
-              ) -> list[ShapeResult]:
+              n_iter: int | None = None, params: LensfitParams | dict | None = None,
+              flux_jy=None, scale_arcsec=None) -> list[ShapeResult]:
     """Fit several well-separated sources of one pointing, each on its own facet.
 
-    RadioLensfit's faceting (Rivi et al. 2019): for each source in turn the current models
-    of all the *other* sources are subtracted from the visibilities, the residual is
-    phase-rotated to the source (with the w-term) and reduced to the source's facet
-    (:func:`~.cells.reduce_visibilities`), and the source is fitted there
-    (:meth:`LensFit.fit_cells`); its model is then updated (Gauss-Seidel).  At most
-    ``n_iter`` passes over all sources, fewer once no ML ellipticity moved by more than
-    ``params.field_tol`` of its error in a pass.  The models have no pixel window (real
-    data) unless the method's ``pixel_window`` is a number.
+    RadioLensfit's faceting (Rivi et al. 2019).  The pointing is prepared once
+    (:class:`~.field_samples.FieldSamples`); with a catalogue (``flux_jy`` and
+    ``scale_arcsec``) a round model of every source is subtracted from the field first.
+    A source's facet is the field's residual plus the source's own current model,
+    phase-rotated to it (with the w-term) and reduced to cells in one pass over the
+    samples.  Every sweep over the sources but the last fits each source's ML shape on its
+    facet (re-grid included) and replaces its model in the residual (Gauss-Seidel); these
+    sweeps stop early once no ML ellipticity moved by more than ``params.field_tol`` of its
+    error in a sweep.  The last sweep makes the reported fits (:meth:`LensFit.fit_cells`,
+    posterior included) on the models of the sweep before, each facet centred at its
+    source's fitted position, and leaves the residual as it is (so its fits do not depend
+    on the order of the sources).  The models have no pixel window (real data) unless the
+    method's ``pixel_window`` is a number.
 
     Parameters
     ----------
     vis : Visibilities
-        The pointing's visibilities, ``uvw_m`` (nrow, 3) m, ``vis`` (nrow, nchan) Jy.
+        The pointing's visibilities, ``uvw_m`` (nrow, 3) m, ``vis`` (nrow, nchan) Jy,
+        ``sigma`` Jy (inf: flagged); with ``ant1``, ``ant2`` and ``time_s`` the phases
+        come from per-antenna tables.
     sources : array_like, shape (nsrc, 2)
         Source positions: direction cosines ``(l, m)`` (l East, m North) without
-        ``phase_centre``; ``(ra, dec)`` in radians with it.
+        ``phase_centre``; ``(ra, dec)`` in radians with it.  Each facet is centred here.
     phase_centre : (float, float) or None
-        ``(ra0, dec0)`` of the pointing, radians (e.g. ``Observation.ra_rad, dec_rad``).
+        ``(ra0, dec0)`` of the pointing, radians.
     method : LensFit or None
         Options of the fit (default ``LensFit(params=params)``).
-    n_iter : int
-        Most passes over the sources (≥ 1).  The first pass fits each source with only
-        the earlier ones subtracted; a noiseless 3-source test field converges to 1e-5 in
-        three.
+    n_iter : int or None
+        Most sweeps over the sources (≥ 1; None: 3, the last one the reported fits).
+        ``n_iter=1`` fits every source once on the seeded residual (the fastest; for 50
+        sources 80″ apart the shapes are then up to 0.6 σ from the converged ones, 1.7 σ
+        at 40″, where two ML sweeps bring them within 0.02 σ:
+        ``benchmarks/bench_field_ms.py``).
     params : LensfitParams, dict or None
         Accuracy settings when ``method`` is None; with a method, None or its own.
+    flux_jy, scale_arcsec : array_like, shape (nsrc,), or None
+        The catalogue's flux (Jy) and exponential scale length (arcsec) of each source,
+        for the round seed models (both or neither).
 
     Returns
     -------
     list of ShapeResult
-        One per source, in order; ``extra`` adds the fitted ``l_rad``, ``m_rad``.
+        One per source, in order; ``extra`` adds the fitted ``l_rad``, ``m_rad``;
+        ``seconds`` is the source's reductions, fits and model updates (all sweeps).
+
+    Raises
+    ------
+    ConfigError
+        ``fit_field.sources``, ``.method``, ``.params``, ``.n_iter``, ``.flux_jy``,
+        ``.scale_arcsec``: not valid.
+    DataError
+        The visibility arrays do not match, or none is usable.
     """
-    src, method = _field_inputs(sources, phase_centre, method, n_iter, params)
-    tol = method.params.field_tol
-    data = np.asarray(vis.vis)
-    data = (data[:, None] if data.ndim == 1 else data).astype(np.complex128)
-    total = np.zeros_like(data)
-    pw = method.options["pixel_window"]
-    pixel = pw * ARCSEC_TO_RAD if isinstance(pw, (int, float)) else None
-    theta: list = [None] * len(src)
-    where = [tuple(p) for p in src]
-    fits: list = [None] * len(src)
-    for _ in range(n_iter):
+    src, method = field_inputs(sources, phase_centre, method, n_iter, params)
+    seeds = _seeds(src, flux_jy, scale_arcsec)
+    field = FieldSamples.build(vis, method, _pixel(method))
+    return _fit_samples(field, src, method, seeds, n_iter)
+
+
+def fit_field_ms(path, sources, *, data_column: str = "DATA", field_id: int = 0,
+                 method: LensFit | None = None, n_iter: int | None = None,
+                 params: LensfitParams | dict | None = None, flux_jy=None,
+                 scale_arcsec=None) -> list[ShapeResult]:
+    """:func:`fit_field` on one field of a Measurement Set, read once.
+
+    The MS is read by :func:`radioshear.io.ms.read_ms` (visibilities only: nothing is
+    imaged), its samples sorted into cells and the record released before the fits.
+
+    Parameters
+    ----------
+    path : str or Path
+        The MS directory.
+    sources : array_like, shape (nsrc, 2)
+        ``(ra, dec)`` of each source, radians (J2000, as the field's ``PHASE_DIR``).
+    data_column, field_id
+        As :func:`~radioshear.io.ms.read_ms`.
+    method, n_iter, params, flux_jy, scale_arcsec
+        As :func:`fit_field`.
+
+    Raises
+    ------
+    ConfigError
+        As :func:`fit_field` (checked before the MS is read).
+    MeasurementSetError
+        As :func:`~radioshear.io.ms.read_ms`.
+    """
+    from ...io.ms import read_ms
+
+    radec, method = field_inputs(sources, None, method, n_iter, params)
+    seeds = _seeds(radec, flux_jy, scale_arcsec)  # validated here, placed below
+    ms = read_ms(path, data_column=data_column, field_id=field_id)
+    l_, m_ = radec_to_lm(radec[:, 0], radec[:, 1], ms.ra_rad, ms.dec_rad)
+    src = np.stack([l_, m_], axis=1)
+    if seeds is not None:
+        seeds = _seeds(src, flux_jy, scale_arcsec)
+    field = FieldSamples.build(ms.visibilities, method, _pixel(method))
+    del ms  # the samples hold what the fits need
+    return _fit_samples(field, src, method, seeds, n_iter)
+
+
+def _fit_samples(field: FieldSamples, src: np.ndarray, method: LensFit, seeds,
+                 n_iter: int | None) -> list[ShapeResult]:
+    """The sweeps of :func:`fit_field` over a prepared field (its docstring)."""
+    n = len(src)
+    models: list = list(seeds) if seeds is not None else [None] * n
+    for m in models:
+        if m is not None:
+            field.swap(None, m)
+    n_iter = 3 if n_iter is None else n_iter
+    fitted = np.zeros(n, bool)
+    spent = np.zeros(n)
+    for _ in range(n_iter - 1):  # ML sweeps (Gauss-Seidel), until the shapes settle
         moved = 0.0
-        for j, (l0, m0) in enumerate(src):
+        for j in range(n):
             t0 = time.perf_counter()
-            own = predict_source(vis, theta[j], *where[j], pixel) \
-                if theta[j] is not None else 0.0
-            resid = dataclasses.replace(vis, vis=data - total + own)
-            cells = method.reduce(resid, l0=l0, m0=m0, pixel_rad=pixel)
-            fr = method.fit_cells(cells, t_grid=time.perf_counter() - t0,
-                                  regrid=lambda a, b, r=resid: method.reduce(
-                                      r, l0=a, m0=b, pixel_rad=pixel))
-            fits[j] = dataclasses.replace(fr.result, seconds=time.perf_counter() - t0)
-            p = fr.params
-            if np.all(np.isfinite(p)) and p[0] > 0:
-                new_where = (fr.cells.l0 - p[4], fr.cells.m0 + p[5])
-                new = predict_source(vis, p, *new_where, pixel)
-                total += new - own
-                err = max(fr.result.e1_err, fr.result.e2_err, 1e-12)
-                moved = max(moved, np.inf if theta[j] is None else
-                            float(np.max(np.abs(p[2:4] - theta[j][2:4]))) / err)
-                theta[j], where[j] = p, new_where
-            else:
-                moved = np.inf
-        if moved < tol:
+            new, step = _ml_sweep_one(field, method, src[j], models[j], fitted[j])
+            if new is not None:
+                models[j], fitted[j] = new, True
+            moved = max(moved, step)
+            spent[j] += time.perf_counter() - t0
+        if moved < method.params.field_tol:
             break
+    fits = []
+    for j in range(n):  # the full fits, on the models of the last sweep (Jacobi)
+        t0 = time.perf_counter()
+        fr = _full_fit(field, method, _centre(src[j], models[j], fitted[j]), models[j])
+        spent[j] += time.perf_counter() - t0
+        fits.append(dataclasses.replace(fr.result, seconds=float(spent[j])))
     return fits
+
+
+def _centre(catalogue, own, fitted: bool) -> tuple[float, float]:
+    """The facet centre: the model's position once fitted, else the catalogue's."""
+    if fitted:
+        return own.l_rad, own.m_rad
+    return float(catalogue[0]), float(catalogue[1])
+
+
+def _start(own, l0: float, m0: float):
+    """The ML start from the source's current model (None: :func:`~.fit.initial_guess`)."""
+    if own is None:
+        return None
+    return np.array([own.flux_jy, own.ln_alpha, own.g1, own.g2, l0 - own.l_rad,
+                     own.m_rad - m0])
+
+
+def _model(p, cells) -> SourceModel | None:
+    """The fitted model (ML parameters ``p`` on ``cells``), or None for a failed fit."""
+    if not (np.all(np.isfinite(p)) and p[0] > 0):
+        return None
+    return SourceModel(float(p[0]), float(p[1]), float(p[2]), float(p[3]),
+                       float(cells.l0 - p[4]), float(cells.m0 + p[5]))
+
+
+def _ml_sweep_one(field: FieldSamples, method: LensFit, catalogue, own, fitted: bool):
+    """One source of an ML sweep: its facet, the ML fit (re-grid included), its model
+    swapped into the residual.  Returns ``(model or None, moved)``, ``moved`` the change
+    of the ML g in σ (inf on a first or failed fit)."""
+    from .fit import initial_guess
+
+    l0, m0 = _centre(catalogue, own, fitted)
+    cells = field.cells(l0, m0, own)
+    start = _start(own, l0, m0)
+    if start is None:
+        start = initial_guess(cells, params=method.params) if cells.n_cells else None
+        if start is None:
+            return None, np.inf
+    fit, cells = method._fit_ml(cells, start, lambda a, b: field.cells(a, b, own),
+                                {"t_grid_s": 0.0})
+    new = _model(fit.params, cells)
+    if new is None:
+        return None, np.inf
+    field.swap(own, new)
+    err = math.sqrt(max(fit.cov[2, 2], fit.cov[3, 3], 1e-24))
+    moved = max(abs(new.g1 - own.g1), abs(new.g2 - own.g2)) / err if fitted else np.inf
+    return new, float(moved) if np.isfinite(moved) else np.inf
+
+
+def _full_fit(field: FieldSamples, method: LensFit, centre, own):
+    """The reported fit of one source (:meth:`LensFit.fit_cells`) at ``centre`` on the
+    residual plus its model of the last sweep; the residual is left as it is."""
+    t0 = time.perf_counter()
+    l0, m0 = centre
+    cells = field.cells(l0, m0, own)
+    return method.fit_cells(cells, t_grid=time.perf_counter() - t0, start=_start(own, l0, m0),
+                            regrid=lambda a, b: field.cells(a, b, own))

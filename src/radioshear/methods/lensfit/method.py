@@ -168,7 +168,8 @@ class LensFit(ShapeMethod):
                                    k_min=self.k_min, params=self.params)
 
     # -- the fit of one facet --------------------------------------------------------------
-    def fit_cells(self, cells: Cells, *, t_grid: float = 0.0, regrid=None) -> FitResult:
+    def fit_cells(self, cells: Cells, *, t_grid: float = 0.0, regrid=None,
+                  start: np.ndarray | None = None) -> FitResult:
         """Fit one source on its reduced cells.
 
         Parameters
@@ -179,6 +180,9 @@ class LensFit(ShapeMethod):
             Seconds spent gridding (reported in ``extra``).
         regrid : callable ``(l0, m0) -> Cells`` or None
             Re-grids rotated to new direction cosines when the fitted offset is large.
+        start : ndarray, shape (6,), or None
+            Start of the ML fit, as :attr:`FitResult.params` (e.g. a catalogue's flux and
+            size); None: :func:`~.fit.initial_guess`.
 
         Returns
         -------
@@ -190,7 +194,8 @@ class LensFit(ShapeMethod):
             flag |= Flag.NON_FINITE
             extra["n_nonfinite"] = float(cells.n_nonfinite)
         t1 = time.perf_counter()
-        start = initial_guess(cells, params=self.params) if cells.n_cells else None
+        if start is None or not cells.n_cells:
+            start = initial_guess(cells, params=self.params) if cells.n_cells else None
         if start is None:
             res = ShapeResult.failed(flag | Flag.NO_SIGNAL, **extra)
             return FitResult(res, np.full(6, np.nan), cells)
