@@ -1,0 +1,207 @@
+"""The fast lensfit field path (FieldSamples, fit_field, fit_field_ms) on small fields.
+
+A 1 h track (the ``tiny_cfg`` of conftest: 116k rows), three or four exponential discs
+20-40″ apart; the old path (``fit_field_reference``) is the reference.
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from radioshear.constants import ARCSEC_TO_RAD
+from radioshear.errors import ConfigError, DataError, MeasurementSetError, RadioshearError
+from radioshear.methods.lensfit import (
+    FieldSamples,
+    LensFit,
+    SourceModel,
+    fit_field,
+    fit_field_ms,
+    fit_field_reference,
+    predict_source,
+    radec_to_lm,
+)
+from radioshear.observation import Observation, Visibilities, draw_noise
+
+GALS = [(1.5e-4, 0.35, 0.2, -0.1), (2e-4, 0.5, -0.15, 0.25), (1.2e-4, 0.4, 0.05, 0.3),
+        (1e-4, 0.3, -0.25, -0.05)]  # flux Jy, scale length ″, g1, g2
+OFFSETS = [(25.0, 0.0), (-15.0, 20.0), (0.0, -30.0), (-30.0, -20.0)]  # ″ West, North
+CENTRE = (1.0, -0.5)  # ra0, dec0 of the MS test, radians
+
+
+def _lm(x_as, y_as):
+    return -x_as * ARCSEC_TO_RAD, y_as * ARCSEC_TO_RAD
+
+
+def _field(tiny_coverage, n=3, noise=True, seed=3):
+    """Visibilities of ``n`` discs (w-term included) plus radiometer noise; positions."""
+    inst, c = tiny_coverage
+    sigma = inst.sigma_rows()
+    vis = Visibilities(uvw_m=c.uvw_m, freq_hz=inst.freq_hz,
+                       vis=np.zeros((c.nrow, 1), np.complex128), sigma=sigma, ant1=c.ant1,
+                       ant2=c.ant2, time_s=c.time_s)
+    data = draw_noise(np.random.default_rng(seed), sigma, 1) if noise else 0.0
+    lm = []
+    for (flux, alpha, g1, g2), (x, y) in zip(GALS[:n], OFFSETS[:n], strict=True):
+        l_, m_ = _lm(x, y)
+        data = data + predict_source(vis, np.array([flux, math.log(alpha * ARCSEC_TO_RAD),
+                                                    g1, g2, 0, 0]), l_, m_)
+        lm.append((l_, m_))
+    cat = {"flux_jy": np.array([g[0] for g in GALS[:n]]),
+           "scale_arcsec": np.array([g[1] for g in GALS[:n]])}
+    return dataclasses.replace(vis, vis=data), np.array(lm), cat
+
+
+@pytest.fixture(scope="module")
+def method():
+    return LensFit(pixel_window=None)
+
+
+# --- FieldSamples: the facet equals reduce_visibilities --------------------------------------
+@pytest.mark.parametrize("tables", [True, False])
+def test_cells_equal_reduce_visibilities(tiny_coverage, method, tables):
+    vis, lm, cat = _field(tiny_coverage)
+    if not tables:  # antenna labels that no antenna vectors reproduce: per-sample phases
+        vis = dataclasses.replace(vis, ant1=np.random.default_rng(0).permutation(vis.ant1))
+    fs = FieldSamples.build(vis, method)
+    assert (fs.antenna_m is not None) == tables
+    own = SourceModel.round(cat["flux_jy"][1], cat["scale_arcsec"][1], *lm[1])
+    fs.swap(None, own)
+    for centre in (lm[1], lm[1] + np.array([2e-7, -1e-7])):  # centred and off centre
+        c = fs.cells(*centre, own)
+        ref = method.reduce(vis, l0=centre[0], m0=centre[1])
+        assert c.n_cells == ref.n_cells and c.n_used == ref.n_used == vis.vis.size
+        for k in ("u", "v", "cuu", "cuv", "cvv", "w"):
+            np.testing.assert_allclose(getattr(c, k), getattr(ref, k), rtol=1e-12, atol=1e-9)
+        # single-precision residual: 1e-6 of the largest cell value
+        scale = np.max(np.abs(ref.data))
+        np.testing.assert_allclose(c.data, ref.data, rtol=0, atol=1e-6 * scale)
+        assert c.scatter == pytest.approx(ref.scatter, rel=1e-5)
+
+
+def test_swap_subtracts_predict_source(tiny_coverage, method):
+    vis, lm, _ = _field(tiny_coverage, noise=False)
+    fs = FieldSamples.build(vis, method)
+    before = fs.resid.copy()
+    m = SourceModel(2e-4, math.log(0.4 * ARCSEC_TO_RAD), 0.2, -0.3, *lm[2])
+    fs.swap(None, m)
+    pred = predict_source(vis, np.array([m.flux_jy, m.ln_alpha, m.g1, m.g2, 0, 0]),
+                          m.l_rad, m.m_rad)
+    # the samples are sorted by cell: compare the sums, which do not depend on the order
+    diff = before.astype(complex) - fs.resid
+    assert abs(diff.sum() - pred.sum()) < 1e-6 * np.abs(pred).sum()
+    assert np.sum(np.abs(diff)) == pytest.approx(np.sum(np.abs(pred)), rel=1e-5)
+    fs.swap(m, None)
+    np.testing.assert_allclose(fs.resid, before, rtol=0, atol=1e-6 * np.max(np.abs(before)))
+
+
+# --- fit_field against the old path -------------------------------------------------------
+@pytest.fixture(scope="module")
+def converged_reference(tiny_coverage, method):
+    vis, lm, _ = _field(tiny_coverage, n=4)
+    return fit_field_reference(vis, lm, method=method, n_iter=8)
+
+
+@pytest.mark.parametrize("seeded,n_iter", [(False, 8), (True, 3)])
+def test_fast_path_matches_the_reference(tiny_coverage, method, converged_reference, seeded,
+                                         n_iter):
+    """Converged fields: the same shapes within 0.01 σ (the facets differ only in their
+    centre -- the fitted position rather than the catalogue's -- and single precision;
+    measured 0.003 σ).  Seeded, three sweeps suffice."""
+    vis, lm, cat = _field(tiny_coverage, n=4)
+    fast = fit_field(vis, lm, method=method, n_iter=n_iter, **(cat if seeded else {}))
+    for a, b in zip(fast, converged_reference, strict=True):
+        assert a.flag == b.flag == 0
+        assert abs(a.e1 - b.e1) < 0.01 * b.e1_err and abs(a.e2 - b.e2) < 0.01 * b.e2_err
+        assert a.extra["e1_mean"] == pytest.approx(b.extra["e1_mean"], abs=0.01 * b.e1_err)
+        assert a.extra["l_rad"] == pytest.approx(b.extra["l_rad"], abs=1e-3 * ARCSEC_TO_RAD)
+        assert a.seconds > 0
+
+
+def test_noiseless_field_recovers_the_shapes(tiny_coverage, method):
+    vis, lm, cat = _field(tiny_coverage, n=4, noise=False)
+    for kw in ({}, cat):
+        res = fit_field(vis, lm + 0.01 * ARCSEC_TO_RAD, method=method, n_iter=4, **kw)
+        for r, g in zip(res, GALS, strict=True):
+            assert abs(r.e1 - g[2]) < 1e-3 and abs(r.e2 - g[3]) < 1e-3
+
+
+def test_single_seeded_pass_is_close(tiny_coverage, method):
+    """One sweep on the seeded residual: within 1 σ of the converged shapes here."""
+    vis, lm, cat = _field(tiny_coverage, n=4)
+    one = fit_field(vis, lm, method=method, **cat, n_iter=1)
+    conv = fit_field(vis, lm, method=method, **cat, n_iter=4)
+    d = [max(abs(a.e1 - b.e1) / b.e1_err, abs(a.e2 - b.e2) / b.e2_err)
+         for a, b in zip(one, conv, strict=True)]
+    assert max(d) < 1.0
+    assert all(r.extra["ml_iterations"] >= 1 for r in one)
+
+
+# --- a Measurement Set, read once ----------------------------------------------------------
+def test_measurement_set_read_once(tiny_cfg, tiny_coverage, method, tmp_path, monkeypatch):
+    ms = pytest.importorskip("radioshear.io.ms")
+    from radioshear.io.ms import read as ms_read
+
+    vis, lm, cat = _field(tiny_coverage, n=3)
+    obs = Observation(source_id=0, dirty=np.zeros((1, 1)), psf=np.zeros((2, 2)),
+                      pixel_scale_arcsec=1.0, ra_rad=CENTRE[0], dec_rad=CENTRE[1],
+                      noise_rms=0.0, visibilities=vis)
+    path = ms.write_ms(tmp_path / "field.ms", obs, telescope=tiny_cfg.telescope)
+    n_reads = []
+    real = ms_read._read_tables
+    monkeypatch.setattr(ms_read, "_read_tables", lambda *a: n_reads.append(1) or real(*a))
+    # (ra, dec) of the positions
+    l_, m_ = lm.T
+    n_ = np.sqrt(1 - l_ * l_ - m_ * m_)
+    dec = np.arcsin(m_ * math.cos(CENTRE[1]) + n_ * math.sin(CENTRE[1]))
+    ra = CENTRE[0] + np.arctan2(l_, n_ * math.cos(CENTRE[1]) - m_ * math.sin(CENTRE[1]))
+    np.testing.assert_allclose(np.stack(radec_to_lm(ra, dec, *CENTRE), 1), lm, atol=1e-15)
+    res = fit_field_ms(path, np.stack([ra, dec], 1), method=method, **cat)
+    assert len(n_reads) == 1
+    mem = fit_field(vis, lm, method=method, **cat)
+    for a, b in zip(res, mem, strict=True):  # DATA is complex64 in the MS
+        assert a.e1 == pytest.approx(b.e1, abs=1e-3 * b.e1_err)
+        assert a.e2 == pytest.approx(b.e2, abs=1e-3 * b.e2_err)
+    # bad input is refused before the MS is read
+    with pytest.raises(ConfigError, match="fit_field.sources"):
+        fit_field_ms(path, [(1.0,)], method=method)
+    with pytest.raises(ConfigError, match="fit_field.flux_jy"):
+        fit_field_ms(path, np.stack([ra, dec], 1), method=method, flux_jy=[1e-4],
+                     scale_arcsec=[0.3, 0.3, 0.3])
+    assert len(n_reads) == 1
+    with pytest.raises(MeasurementSetError, match="no such Measurement Set"):
+        fit_field_ms(tmp_path / "absent.ms", np.stack([ra, dec], 1), method=method)
+
+
+# --- bad input ------------------------------------------------------------------------------
+@pytest.mark.parametrize("kw,name", [
+    ({"n_iter": 0}, "fit_field.n_iter"), ({"n_iter": True}, "fit_field.n_iter"),
+    ({"n_iter": 1.5}, "fit_field.n_iter"),
+    ({"flux_jy": [1e-4, 1e-4, 1e-4]}, "fit_field.scale_arcsec"),
+    ({"flux_jy": [1e-4, -1e-4, 1e-4], "scale_arcsec": [0.3] * 3}, "fit_field.flux_jy"),
+    ({"flux_jy": [1e-4] * 3, "scale_arcsec": [0.3, np.nan, 0.3]}, "fit_field.scale_arcsec"),
+    ({"flux_jy": "bright", "scale_arcsec": [0.3] * 3}, "fit_field.flux_jy"),
+    ({"method": "lensfit"}, "fit_field.method"),
+])
+def test_bad_options(tiny_coverage, kw, name):
+    vis, lm, _ = _field(tiny_coverage, noise=False)
+    with pytest.raises(ConfigError, match=name) as info:
+        fit_field(vis, lm, **kw)
+    assert isinstance(info.value, RadioshearError)
+
+
+@pytest.mark.parametrize("sources", [[], [[0.0, np.nan]], "abc", [[0.0, 0.0, 0.0]]])
+def test_bad_sources(tiny_coverage, sources):
+    vis, _, _ = _field(tiny_coverage, noise=False)
+    with pytest.raises(ConfigError, match="fit_field.sources"):
+        fit_field(vis, sources)
+
+
+def test_unusable_visibilities(tiny_coverage, method):
+    vis, lm, _ = _field(tiny_coverage, noise=False)
+    flagged = dataclasses.replace(vis, sigma=np.full(vis.nrow, np.inf))
+    with pytest.raises(DataError, match="none of the"):
+        fit_field(flagged, lm, method=method)
+    with pytest.raises(DataError, match="do not match"):
+        fit_field(dataclasses.replace(vis, vis=vis.vis[:-1]), lm, method=method)
