@@ -205,3 +205,20 @@ def test_unusable_visibilities(tiny_coverage, method):
         fit_field(flagged, lm, method=method)
     with pytest.raises(DataError, match="do not match"):
         fit_field(dataclasses.replace(vis, vis=vis.vis[:-1]), lm, method=method)
+
+
+def test_zero_sigma_is_named(tiny_cfg, tiny_coverage, tmp_path):
+    """A Measurement Set whose noise column is all zero (RadioLensfit2's simulator writes
+    SIGMA = 0) is refused with the column's name, not as 'every visibility is flagged'."""
+    ms = pytest.importorskip("radioshear.io.ms")
+    from casacore import tables as ct
+
+    vis, _, _ = _field(tiny_coverage, n=1, noise=False)
+    obs = Observation(source_id=0, dirty=np.zeros((1, 1)), psf=np.zeros((2, 2)),
+                      pixel_scale_arcsec=1.0, ra_rad=CENTRE[0], dec_rad=CENTRE[1],
+                      noise_rms=0.0, visibilities=vis)
+    path = ms.write_ms(tmp_path / "zero.ms", obs, telescope=tiny_cfg.telescope)
+    with ct.table(str(path), readonly=False, ack=False) as t:
+        t.putcol("SIGMA_SPECTRUM", np.zeros((t.nrows(), 1, 1), np.float32))
+    with pytest.raises(MeasurementSetError, match="column SIGMA_SPECTRUM gives no positive"):
+        ms.read_ms(path)

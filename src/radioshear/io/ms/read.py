@@ -52,13 +52,39 @@ def _subtable(path: Path, name: str):
 
 
 def _column(t, name: str, path: Path, dtype) -> np.ndarray:
-    """A whole MAIN column as an ndarray, or a MeasurementSetError saying which one failed."""
+    """A whole MAIN column as an ndarray, or a MeasurementSetError saying which one failed.
+
+    A fixed-shape column is read straight into an array of its own type (``getcolnp``,
+    a third faster than ``getcol`` and no copy), then converted to ``dtype``."""
     try:
+        shape = _fixed_shape(t, name)
+        if shape is not None:
+            out = np.empty((t.nrows(), *shape), _CASA_TYPES[t.coldatatype(name)])
+            t.getcolnp(name, out)
+            return np.asarray(out, dtype)
         return np.asarray(t.getcol(name), dtype)
     except RuntimeError as exc:
         raise MeasurementSetError(f"{path}: cannot read column {name} of the MAIN table "
                                   f"({exc}); the Measurement Set is truncated or corrupt"
                                   ) from None
+
+
+#: numpy types of the casacore column types :func:`_column` reads with ``getcolnp``.
+_CASA_TYPES = {"boolean": np.bool_, "int": np.int32, "float": np.float32,
+               "double": np.float64, "complex": np.complex64, "dcomplex": np.complex128}
+
+
+def _fixed_shape(t, name: str) -> tuple | None:
+    """The cell shape of a scalar or fixed-shape array column of a known type, else None."""
+    if t.coldatatype(name) not in _CASA_TYPES or t.nrows() == 0:
+        return None
+    if not t.isvarcol(name):
+        desc = t.getcoldesc(name)
+        if desc.get("ndim", 0) == 0 and "shape" not in desc:
+            return ()
+        if "shape" in desc and desc.get("option", 0) & 4:  # FixedShape
+            return tuple(int(n) for n in desc["shape"])[::-1]  # casacore: Fortran order
+    return None
 
 
 def _cell(t, col: str, row: int, what: str, path: Path):
@@ -195,16 +221,32 @@ def _main_rows(stack, path: Path, data_column: str, field_id: int):
     if ms.nrows() == 0:
         raise MeasurementSetError(f"{path}: the MAIN table has no rows (expected "
                                   "visibilities)")
-    rows = np.flatnonzero(_column(ms, "FIELD_ID", path, np.int32) == field_id)
-    if rows.size == 0:
-        raise MeasurementSetError(f"{path}: no rows with FIELD_ID == {field_id}")
-    sel = ms if rows.size == ms.nrows() else stack.enter_context(ms.selectrows(rows))
+    # an MS with one FIELD (DATA_DESCRIPTION) row has only FIELD_ID (DATA_DESC_ID) 0:
+    # the column is not read (a tenth of the reading time each)
+    if field_id == 0 and _n_rows(path, "FIELD") == 1:
+        sel = ms
+    else:
+        rows = np.flatnonzero(_column(ms, "FIELD_ID", path, np.int32) == field_id)
+        if rows.size == 0:
+            raise MeasurementSetError(f"{path}: no rows with FIELD_ID == {field_id}")
+        sel = ms if rows.size == ms.nrows() else stack.enter_context(ms.selectrows(rows))
+    if _n_rows(path, "DATA_DESCRIPTION") == 1:
+        return sel, 0
     ddids = np.unique(_column(sel, "DATA_DESC_ID", path, np.int32))
     if len(ddids) != 1:
         raise MeasurementSetError(f"{path}: field {field_id} has rows in data "
                                   f"descriptions {ddids.tolist()}; radioshear reads one "
                                   "spectral window at a time")
     return sel, int(ddids[0])
+
+
+def _n_rows(path: Path, name: str) -> int:
+    """Rows of a subtable (-1 when it cannot be opened: the full checks then report it)."""
+    try:
+        with ct.table(f"{path}::{name}", readonly=True, ack=False) as t:
+            return t.nrows()
+    except RuntimeError:
+        return -1
 
 
 def _setup(stack, path: Path, ddid: int, field_id: int):
@@ -250,9 +292,10 @@ def _read_tables(path: Path, data_column: str, field_id: int) -> dict:
         time = _column(sel, "TIME", path, np.float64)
         interval = (_column(sel, "INTERVAL", path, np.float64) if "INTERVAL" in cols
                     else np.zeros(nrow))
-        sigma = _read_sigma(sel, cols, data_column, (nrow, nchan, ncorr), path)
+        sigma, sigma_column = _read_sigma(sel, cols, data_column, (nrow, nchan, ncorr), path)
     return dict(freq=freq, corr=corr, phase_dir=phase_dir, uvw=uvw, data=data, flag=flag,
-                ant1=ant1, ant2=ant2, time=time, interval=interval, sigma=sigma)
+                ant1=ant1, ant2=ant2, time=time, interval=interval, sigma=sigma,
+                sigma_column=sigma_column)
 
 
 def _check_setup(c: dict, path: Path, field_id: int) -> None:
@@ -303,7 +346,7 @@ def _stokes_visibilities(c: dict, path: Path, data_column: str,
     vis, flag, sigma = _stokes_i(c["data"], flag, c["sigma"], c["corr"], path)
     keep = ~np.all(flag, axis=1)
     if not np.any(keep):
-        raise MeasurementSetError(f"{path}: every visibility of field {field_id} is flagged")
+        _refuse_all_flagged(c, path, field_id)
     uvw, vis, flag, sigma = c["uvw"][keep], vis[keep], flag[keep], sigma[keep]
     _check_uvw(uvw, path, field_id)
     ant1, ant2 = c["ant1"][keep], c["ant2"][keep]
@@ -322,16 +365,28 @@ def _stokes_visibilities(c: dict, path: Path, data_column: str,
                                       field_id=field_id, data_column=data_column)
 
 
-def _read_sigma(t, cols: set, data_column: str, shape: tuple, path: Path) -> np.ndarray:
-    """σ of every visibility and correlation, shape (nrow, nchan, ncorr)."""
+def _refuse_all_flagged(c: dict, path: Path, field_id: int) -> None:
+    """Every visibility unusable: say whether FLAG or the noise column made it so."""
+    unflagged = ~c["flag"] & np.isfinite(c["data"])
+    if np.any(unflagged) and not np.any(unflagged & np.isfinite(c["sigma"])
+                                        & (c["sigma"] > 0)):
+        raise MeasurementSetError(
+            f"{path}: column {c['sigma_column']} gives no positive finite noise on any "
+            f"unflagged visibility of field {field_id} (e.g. all zero, as some simulators "
+            "write it); radioshear needs each visibility's sigma (SIGMA or WEIGHT)")
+    raise MeasurementSetError(f"{path}: every visibility of field {field_id} is flagged")
+
+
+def _read_sigma(t, cols: set, data_column: str, shape: tuple, path: Path):
+    """σ of every visibility and correlation, shape (nrow, nchan, ncorr), and the column."""
     nrow, nchan, ncorr = shape
 
     def sigma_from(name):
         if name not in cols:
             return None
         try:
-            values = np.asarray(t.getcol(name), np.float64)
-        except RuntimeError:  # column present but never written (no cells defined)
+            values = _column(t, name, path, np.float64)
+        except MeasurementSetError:  # column present but never written (no cells defined)
             return None
         if name.endswith("_SPECTRUM"):
             if values.shape != shape:
@@ -350,7 +405,7 @@ def _read_sigma(t, cols: set, data_column: str, shape: tuple, path: Path) -> np.
     for name in order:
         values = sigma_from(name)
         if values is not None:
-            return np.array(values)
+            return np.array(values), name
     raise MeasurementSetError(f"{path}: neither SIGMA nor WEIGHT has one value per row and "
                               f"correlation ({ncorr}) (expected a Measurement Set v2)")
 
