@@ -143,3 +143,185 @@ def build_field_ms(path: Path, *, n: int, spacing_arcsec: float, seed: int,
 def peak_rss_mb() -> float:
     """Peak resident set size of this process so far, MB (Linux: ru_maxrss in KiB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def vm_hwm_mb() -> float:
+    """``VmHWM`` of /proc/self/status (peak RSS of this image, reset by exec), MB."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return float(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float("nan")
+
+
+def measure(ms_path: Path, truth_path: Path, n_iter: int | None, reference: bool) -> dict:
+    """Read the MS once and fit its field (run in a fresh process: peak RSS is its own).
+
+    The stages of :func:`radioshear.methods.lensfit.fit_field_ms`, timed one by one."""
+    from radioshear.io.ms import read_ms
+    from radioshear.methods.lensfit import LensFit, fit_field_reference, radec_to_lm
+    from radioshear.methods.lensfit.field import _fit_samples, _seeds
+    from radioshear.methods.lensfit.field_samples import FieldSamples
+
+    t = np.load(truth_path)
+    method = LensFit(population="radiolensfit", pixel_window=None)
+    out = {"rss_start_mb": peak_rss_mb()}
+    w0, c0 = time.perf_counter(), time.process_time()
+    ms = read_ms(ms_path)
+    out.update(read_s=time.perf_counter() - w0, read_cpu_s=time.process_time() - c0,
+               rss_read_mb=peak_rss_mb(), n_vis=int(ms.visibilities.vis.size),
+               n_flagged_vis=int(np.count_nonzero(ms.visibilities.flag)))
+    l_, m_ = radec_to_lm(t["ra"], t["dec"], ms.ra_rad, ms.dec_rad)
+    src = np.stack([l_, m_], 1)
+    vis_ref = ms.visibilities if reference else None
+    w0, c0 = time.perf_counter(), time.process_time()
+    field = FieldSamples.build(ms.visibilities, method)
+    del ms
+    out["prepare_s"] = time.perf_counter() - w0
+    seeds = _seeds(src, t["flux_jy"], t["scale_arcsec"])
+    res = _fit_samples(field, src, method, seeds, n_iter)
+    n = len(res)
+    out.update(fit_s_per_source=(time.perf_counter() - w0) / n,
+               fit_cpu_s_per_source=(time.process_time() - c0) / n,
+               rss_peak_mb=peak_rss_mb(), vm_hwm_mb=vm_hwm_mb(), results=_summary(res, t))
+    if reference:
+        w0, c0 = time.perf_counter(), time.process_time()
+        ref = fit_field_reference(vis_ref, src, method=method, n_iter=3)
+        out.update(ref_s_per_source=(time.perf_counter() - w0) / n,
+                   ref_cpu_s_per_source=(time.process_time() - c0) / n,
+                   ref_results=_summary(ref, t))
+    return out
+
+
+def _summary(res, t) -> dict:
+    e = np.array([[r.e1, r.e2, r.e1_err, r.e2_err] for r in res])
+    ok = np.array([r.flag == 0 for r in res])
+    return {"e": e.tolist(), "n_flagged": int((~ok).sum()),
+            "rmse_e1": float(np.sqrt(np.mean((e[ok, 0] - t["g1"][ok]) ** 2))),
+            "rmse_e2": float(np.sqrt(np.mean((e[ok, 1] - t["g2"][ok]) ** 2))),
+            "chi2_per_dof_median": float(np.median([r.extra.get("chi2_per_dof", np.nan)
+                                                    for r in res])),
+            "n_regridded": int(sum(r.extra.get("regridded", 0) for r in res))}
+
+
+def _child(args_list: list[str], what: str = "--measure") -> dict:
+    """Run :func:`measure` (or the build) in a fresh interpreter; its JSON result.
+
+    Linux keeps a process's peak RSS (``ru_maxrss``) across ``fork`` and ``exec``, so the
+    parent stays small: it builds nothing itself."""
+    import json
+    import subprocess
+
+    cmd = [sys.executable, __file__, what, *args_list]
+    done = subprocess.run(cmd, check=True, capture_output=True, text=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _max_dev(a: dict, b: dict) -> float:
+    """Largest |Δe| / σ between two result summaries."""
+    ea, eb = np.array(a["e"]), np.array(b["e"])
+    return float(np.max(np.abs(ea[:, :2] - eb[:, :2]) / eb[:, 2:4]))
+
+
+def _markdown(rows: list[dict], argv: list[str]) -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    lines = [
+        f"### lensfit on a field read from a Measurement Set ({datetime.date.today()})",
+        "",
+        f"Machine: {cpu}, {os.cpu_count()} cores, shared (load average "
+        f"{rows[0]['load']:.1f} at the start); one thread. Command: "
+        f"`{' '.join(['python', 'benchmarks/bench_field_ms.py', *argv])}`.",
+        "MS built by radioshear (RadioLensfit2's own MS is not on this machine): default "
+        "8 h AA4 track, 1 channel, radiometer noise, RadioLensfit2-like exponential discs "
+        "(scale lengths 1.2-3.1″); catalogue positions, fluxes and sizes handed over; "
+        "`LensFit(population=\"radiolensfit\", pixel_window=None)` (ML and posterior mean).",
+        "",
+        "| spacing | sweeps | read s | read peak RSS MB | fit s/source (wall, CPU) | × vs "
+        "RadioLensfit2 5.2-5.7 s | RMSE e1, e2 | max Δe vs converged (σ) | χ²/N | flagged "
+        "| regridded | peak RSS MB |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        s = r["results"]
+        wall = r["fit_s_per_source"]
+        lines.append(
+            f"| {r['spacing']:.0f}″ | {r['sweeps']} | {r['read_s']:.2f} | "
+            f"{r['rss_read_mb']:.0f} | {wall:.3f}, {r['fit_cpu_s_per_source']:.3f} | "
+            f"{RLF2_SECONDS[0] / wall:.0f}-{RLF2_SECONDS[1] / wall:.0f} | "
+            f"{s['rmse_e1']:.4f}, {s['rmse_e2']:.4f} | {r['dev_sigma']:.3f} | "
+            f"{s['chi2_per_dof_median']:.4f} | {s['n_flagged']} | {s['n_regridded']} | "
+            f"{r['rss_peak_mb']:.0f} |")
+        if "ref_s_per_source" in r:
+            q = r["ref_results"]
+            lines.append(
+                f"| {r['spacing']:.0f}″ | old path, 3 passes | | | "
+                f"{r['ref_s_per_source']:.3f}, {r['ref_cpu_s_per_source']:.3f} | "
+                f"{RLF2_SECONDS[0] / r['ref_s_per_source']:.1f}-"
+                f"{RLF2_SECONDS[1] / r['ref_s_per_source']:.1f} | "
+                f"{q['rmse_e1']:.4f}, {q['rmse_e2']:.4f} | {r['ref_dev_sigma']:.3f} | "
+                f"{q['chi2_per_dof_median']:.4f} | {q['n_flagged']} | {q['n_regridded']} | |")
+    lines += ["", f"RadioLensfit2 (issue 14, its own MS, one thread): "
+              f"{RLF2_SECONDS[0]}-{RLF2_SECONDS[1]} s per source, {RLF2_RSS_MB} MB."]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import json
+
+    argv = sys.argv[1:] if argv is None else argv
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--spacing", type=float, nargs="+", default=[80.0, 40.0])
+    p.add_argument("--n", type=int, default=50)
+    p.add_argument("--seed", type=int, default=14)
+    p.add_argument("--work", type=Path, default=Path("/tmp/bench-field-ms"))
+    p.add_argument("--reference", action="store_true", help="also time the old path")
+    p.add_argument("--measure", nargs=4, metavar=("MS", "TRUTH", "N_ITER", "REF"),
+                   help=argparse.SUPPRESS)
+    p.add_argument("--build", nargs=5, metavar=("MS", "TRUTH", "N", "SPACING", "SEED"),
+                   help=argparse.SUPPRESS)
+    a = p.parse_args(argv)
+    if a.build:
+        ms, truth_path, n, spacing, seed = a.build
+        truth = build_field_ms(Path(ms), n=int(n), spacing_arcsec=float(spacing),
+                               seed=int(seed))
+        np.savez(truth_path, **dataclasses.asdict(truth))
+        print(json.dumps({"built": ms}))
+        return 0
+    if a.measure:
+        ms, truth, n_iter, ref = a.measure
+        out = measure(Path(ms), Path(truth), None if n_iter == "None" else int(n_iter),
+                      ref == "1")
+        print(json.dumps(out))
+        return 0
+    a.work.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for spacing in a.spacing:
+        ms = a.work / f"field-{spacing:g}.ms"
+        truth_path = a.work / f"field-{spacing:g}-truth.npz"
+        _child([str(ms), str(truth_path), str(a.n), str(spacing), str(a.seed)], "--build")
+        load = os.getloadavg()[0]
+        conv = _child([str(ms), str(truth_path), "None", "1" if a.reference else "0"])
+        one = _child([str(ms), str(truth_path), "1", "0"])
+        for sweeps, r in (("1", one), ("≤ 3 (field_tol)", conv)):
+            r.update(spacing=spacing, sweeps=sweeps, load=load,
+                     dev_sigma=_max_dev(r["results"], conv["results"]))
+            if "ref_results" in r:
+                r["ref_dev_sigma"] = _max_dev(r["ref_results"], conv["results"])
+            rows.append(r)
+            print(json.dumps({k: v for k, v in r.items() if "results" not in k}),
+                  file=sys.stderr)
+    print(_markdown(rows, argv))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -18,8 +18,8 @@ import numpy as np
 
 from ...constants import ARCSEC_TO_RAD
 from ...errors import ConfigError
-from .field_samples import FieldSamples, SourceModel
 from ..base import ShapeResult
+from .field_samples import FieldSamples, SourceModel
 from .method import LensFit
 from .params import LensfitParams
 

@@ -3,10 +3,12 @@ r"""Compiled kernels of the field path (:mod:`~radioshear.methods.lensfit.field`
 A field's samples are assigned to lensfit's nested half-plane cells once
 (:func:`assign_cells`, the cell rule of :func:`~.kernels.grid_half_plane` exactly) and
 stored sorted by cell, so a source's reduction is one sequential pass that only rotates
-and sums the data (:func:`grid_sorted`); the geometry of the cells (weights, centroids,
-covariances) is summed once (:func:`cell_geometry`).  The field's residual (data minus
-every current model) is kept on the samples and changed one model at a time
-(:func:`swap_model`).
+and sums the data (:func:`rotate_samples` then :func:`sum_cells`: a long loop that
+vectorises and a short one, three times faster than one loop per cell; the general
+:func:`grid_sorted` without antenna tables or with a pixel window); the geometry of the
+cells (weights, centroids, covariances) is summed once (:func:`cell_geometry`).  The
+field's residual (data minus every current model) is kept on the samples and changed one
+model at a time (:func:`add_model_table`, :func:`swap_model`).
 
 Phases
 ------
@@ -26,7 +28,8 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["assign_cells", "cell_geometry", "antenna_vectors", "grid_sorted", "swap_model"]
+__all__ = ["assign_cells", "cell_geometry", "antenna_vectors", "grid_sorted", "swap_model",
+           "add_model_table", "rotate_samples", "sum_cells"]
 
 _TWO_PI = 2.0 * math.pi
 _C_LIGHT = 299_792_458.0  # m/s, == constants.SPEED_OF_LIGHT (kept local for numba)
@@ -327,3 +330,81 @@ def swap_model(resid, u, v, uvw, ia, ib, use_table, old, old_table, old_dir, new
             dre -= amp * pr
             dim += amp * pi
         resid[s] = complex(resid[s].real + dre, resid[s].imag + dim)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _f32(x):
+    return np.float32(x)
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True, error_model="numpy")
+def add_model_table(resid, u, v, ia, ib, model, table, sign):
+    """``resid += sign * model`` with phases from ``table`` (no pixel window): the
+    branch-free :func:`swap_model` of one model."""
+    flux, t = _f32(model[0] * sign), _f32(model[1])
+    a, b, c = _f32(model[2]), _f32(model[3]), _f32(model[4])
+    _one = np.float32(1.0)
+    for s in range(resid.shape[0]):
+        ea = table[ia[s]]
+        eb = table[ib[s]]
+        pr = eb.real * ea.real + eb.imag * ea.imag
+        pi = eb.imag * ea.real - eb.real * ea.imag
+        uk = u[s]
+        vk = v[s]
+        q = _one / (_one + t * (a * uk * uk + b * vk * vk + c * uk * vk))
+        amp = flux * q * math.sqrt(q)
+        r = resid[s]
+        resid[s] = complex(r.real + amp * pr, r.imag - amp * pi)
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True, error_model="numpy")
+def rotate_samples(resid, wt, u, v, fold, ia, ib, table, own, own_table, centred, tmp):
+    """Stage one of a facet's sums (:func:`sum_cells` is stage two), one long loop that
+    vectorises: per sample ``w Re d``, ``w Im d``, ``w |d|²`` of the residual rotated by
+    ``table`` plus the own model (``own``: flux 0 none; off centre with ``own_table``
+    unless ``centred``), folded; into ``tmp`` (3, nsamp), float32."""
+    flux, t = _f32(own[0]), _f32(own[1])
+    a, b, c = _f32(own[2]), _f32(own[3]), _f32(own[4])
+    _one = np.float32(1.0)
+    for s in range(resid.shape[0]):
+        i = ia[s]
+        j = ib[s]
+        ea = table[i]
+        eb = table[j]
+        pr = eb.real * ea.real + eb.imag * ea.imag
+        pi = eb.imag * ea.real - eb.real * ea.imag
+        r = resid[s]
+        uk = u[s]
+        vk = v[s]
+        q = _one / (_one + t * (a * uk * uk + b * vk * vk + c * uk * vk))
+        amp = flux * q * math.sqrt(q)
+        dre = r.real * pr - r.imag * pi
+        dim = r.real * pi + r.imag * pr
+        if centred:
+            dre += amp
+        else:
+            oa = own_table[i]
+            ob = own_table[j]
+            dre += amp * (ob.real * oa.real + ob.imag * oa.imag)
+            dim -= amp * (ob.imag * oa.real - ob.real * oa.imag)
+        dim *= _one - np.float32(2.0) * fold[s]
+        w = wt[s]
+        tmp[0, s] = w * dre
+        tmp[1, s] = w * dim
+        tmp[2, s] = w * (dre * dre + dim * dim)
+
+
+@numba.njit(cache=True, nogil=True)
+def sum_cells(ptr, tmp, out):
+    """Stage two: ``out[k] = Σ tmp[:, ptr[k]:ptr[k+1]]`` in double precision."""
+    for k in range(ptr.shape[0] - 1):
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        for s in range(ptr[k], ptr[k + 1]):
+            s0 += tmp[0, s]
+            s1 += tmp[1, s]
+            s2 += tmp[2, s]
+        out[k, 0] = s0
+        out[k, 1] = s1
+        out[k, 2] = s2

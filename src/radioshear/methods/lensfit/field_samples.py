@@ -5,8 +5,9 @@ half-plane cells (the rule of :func:`~.cells.reduce_visibilities`), sorts the sa
 cell and sums the cells' geometry once.  A source's facet is then one sequential pass
 (:meth:`FieldSamples.cells`) and the field's residual -- data minus every current source
 model -- is changed one model at a time (:meth:`FieldSamples.swap`).  Phases come from
-per-antenna tables when the UVW allow it (:mod:`~.field_kernels`).  Memory: 29 bytes per
-usable sample (1.85M: 54 MB; 24 more without antenna tables), no copy per source.  The
+per-antenna tables when the UVW allow it (:mod:`~.field_kernels`).  Memory: 41 bytes per
+usable sample (1.85M: 76 MB; 12 fewer without antenna tables, where 24 more hold the uvw),
+no copy per source.  The
 residual is single precision (as a Measurement Set's DATA; its rounding is 1e-7 of the
 noise of a visibility), the sums double.
 """
@@ -100,6 +101,8 @@ class FieldSamples:
         The cells' geometry (data zero).
     pixel_rad : float
         Pixel window of the models (0: none).
+    tmp : ndarray or None, shape (3, nsamp), float32
+        Work space of :meth:`cells` (allocated on first use).
     """
 
     ptr: np.ndarray
@@ -115,6 +118,7 @@ class FieldSamples:
     freq_hz: np.ndarray
     template: Cells
     pixel_rad: float
+    tmp: np.ndarray | None = None
 
     @property
     def n_samples(self) -> int:
@@ -184,7 +188,7 @@ class FieldSamples:
         Equal to :func:`~.cells.reduce_visibilities` of the residual with ``own`` added,
         phase-rotated to ``(l0, m0)`` (to rounding).
         """
-        from .field_kernels import grid_sorted
+        from .field_kernels import grid_sorted, rotate_samples, sum_cells
 
         facet = np.array([l0, m0, _nm1(l0, m0)])
         own_c, own_dir, own_table = _NO_MODEL, np.zeros(4), _EMPTY_TABLE
@@ -195,10 +199,19 @@ class FieldSamples:
             own_dir = np.append(rel, 1.0 if centred else 0.0)
             own_table = _EMPTY_TABLE if centred else self.table(rel)
         out = np.empty((self.ptr.size - 1, 3))
-        grid_sorted(self.ptr, self.resid, self.wt, self.u, self.v, self.uvw, self.fold,
-                    self.ia, self.ib, self.antenna_m is not None, self.table(facet),
-                    float(facet[0]), float(facet[1]), float(facet[2]), own_c, own_table,
-                    own_dir, self.pixel_rad, out)
+        table = self.table(facet)
+        if self.antenna_m is not None and self.pixel_rad == 0.0:  # vectorised kernels
+            if self.tmp is None:
+                self.tmp = np.empty((3, self.n_samples), np.float32)
+            rotate_samples(self.resid, self.wt, self.u, self.v, self.fold, self.ia, self.ib,
+                           table, own_c, own_table, own is None or bool(own_dir[3]),
+                           self.tmp)
+            sum_cells(self.ptr, self.tmp, out)
+        else:
+            grid_sorted(self.ptr, self.resid, self.wt, self.u, self.v, self.uvw, self.fold,
+                        self.ia, self.ib, self.antenna_m is not None, table,
+                        float(facet[0]), float(facet[1]), float(facet[2]), own_c, own_table,
+                        own_dir, self.pixel_rad, out)
         w = self.template.w
         d = (out[:, 0] + 1j * out[:, 1]) / w
         scatter = float(np.sum(out[:, 2] - w * (d.real**2 + d.imag**2)))
@@ -207,7 +220,14 @@ class FieldSamples:
 
     def swap(self, old: SourceModel | None, new: SourceModel | None) -> None:
         """``resid += old - new`` (either may be None)."""
-        from .field_kernels import swap_model
+        from .field_kernels import add_model_table, swap_model
+
+        if self.antenna_m is not None and self.pixel_rad == 0.0:  # vectorised kernel
+            for m, sign in ((old, 1.0), (new, -1.0)):
+                if m is not None:
+                    add_model_table(self.resid, self.u, self.v, self.ia, self.ib,
+                                    m.coefficients(), self.table(m.direction()), sign)
+            return
 
         def parts(m):
             if m is None:
