@@ -158,8 +158,11 @@ def read_ms(path, *, data_column: str = "DATA", field_id: int = 0
     flagged in every channel are dropped.
     σ comes from ``SIGMA_SPECTRUM``/``SIGMA`` for ``DATA`` and from
     ``WEIGHT_SPECTRUM``/``WEIGHT`` (σ = 1/√w) for other columns, each falling back on the
-    other.  Image the result with ``radioshear.imaging.image_visibilities(ms.visibilities,
-    cfg)``, or use :func:`read_ms_observation`.
+    other.  Only the MAIN columns named here are read (FIELD_ID and DATA_DESC_ID not
+    when their subtable has one row, as then every row is field 0 of description 0);
+    nothing is imaged or weighted.  Image the result with
+    ``radioshear.imaging.image_visibilities(ms.visibilities, cfg)``, or use
+    :func:`read_ms_observation`.
 
     Parameters
     ----------

@@ -170,10 +170,10 @@ def fit_field(vis, sources, *, phase_centre=None, method: LensFit | None = None,
         Options of the fit (default ``LensFit(params=params)``).
     n_iter : int or None
         Most sweeps over the sources (≥ 1; None: 3, the last one the reported fits).
-        ``n_iter=1`` fits every source once on the seeded residual (the fastest; for 50
-        sources 80″ apart the shapes are then up to 0.6 σ from the converged ones, 1.7 σ
-        at 40″, where two ML sweeps bring them within 0.02 σ:
-        ``benchmarks/bench_field_ms.py``).
+        ``n_iter=1`` fits every source once on the seeded residual (the fastest, but not
+        converged: for 50 RadioLensfit2-like sources 80″ apart its shapes are up to
+        0.8 σ from the converged ones, 2.3 σ at 40″; the default converges to
+        ``field_tol`` there, ``benchmarks/RESULTS.md``, issue 14).
     params : LensfitParams, dict or None
         Accuracy settings when ``method`` is None; with a method, None or its own.
     flux_jy, scale_arcsec : array_like, shape (nsrc,), or None
