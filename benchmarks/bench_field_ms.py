@@ -246,7 +246,7 @@ def _markdown(rows: list[dict], argv: list[str]) -> str:
         "`LensFit(population=\"radiolensfit\", pixel_window=None)` (ML and posterior mean).",
         "",
         "| spacing | sweeps | read s | read peak RSS MB | fit s/source (wall, CPU) | × vs "
-        "RadioLensfit2 5.2-5.7 s | RMSE e1, e2 | max Δe vs converged (σ) | χ²/N | flagged "
+        "RadioLensfit2 5.2-5.7 s | RMSE e1, e2 | max Δe vs ≤ 6 sweeps (σ) | χ²/N | flagged "
         "| regridded | peak RSS MB |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -311,11 +311,12 @@ def main(argv: list[str] | None = None) -> int:
         load = os.getloadavg()[0]
         conv = _child([str(ms), str(truth_path), "None", "1" if a.reference else "0"])
         one = _child([str(ms), str(truth_path), "1", "0"])
-        for sweeps, r in (("1", one), ("≤ 3 (field_tol)", conv)):
+        six = _child([str(ms), str(truth_path), "6", "0"])
+        for sweeps, r in (("1", one), ("≤ 3 (default)", conv), ("≤ 6", six)):
             r.update(spacing=spacing, sweeps=sweeps, load=load,
-                     dev_sigma=_max_dev(r["results"], conv["results"]))
+                     dev_sigma=_max_dev(r["results"], six["results"]))
             if "ref_results" in r:
-                r["ref_dev_sigma"] = _max_dev(r["ref_results"], conv["results"])
+                r["ref_dev_sigma"] = _max_dev(r["ref_results"], six["results"])
             rows.append(r)
             print(json.dumps({k: v for k, v in r.items() if "results" not in k}),
                   file=sys.stderr)

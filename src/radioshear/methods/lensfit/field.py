@@ -147,7 +147,8 @@ def fit_field(vis, sources, *, phase_centre=None, method: LensFit | None = None,
     A source's facet is the field's residual plus the source's own current model,
     phase-rotated to it (with the w-term) and reduced to cells in one pass over the
     samples.  Every sweep over the sources but the last fits each source's ML shape on its
-    facet (re-grid included) and replaces its model in the residual (Gauss-Seidel); these
+    facet and replaces its model in the residual (Gauss-Seidel; the next sweep's facet is
+    centred at the fitted position, so these fits are not re-gridded); these
     sweeps stop early once no ML ellipticity moved by more than ``params.field_tol`` of its
     error in a sweep.  The last sweep makes the reported fits (:meth:`LensFit.fit_cells`,
     posterior included) on the models of the sweep before, each facet centred at its
@@ -296,8 +297,8 @@ def _model(p, cells) -> SourceModel | None:
 
 
 def _ml_sweep_one(field: FieldSamples, method: LensFit, catalogue, own, fitted: bool):
-    """One source of an ML sweep: its facet, the ML fit (re-grid included), its model
-    swapped into the residual.  Returns ``(model or None, moved)``, ``moved`` the change
+    """One source of an ML sweep: its facet, the ML fit, its model swapped into the
+    residual.  Returns ``(model or None, moved)``, ``moved`` the change
     of the ML g in σ (inf on a first or failed fit)."""
     from .fit import initial_guess
 
@@ -308,8 +309,8 @@ def _ml_sweep_one(field: FieldSamples, method: LensFit, catalogue, own, fitted: 
         start = initial_guess(cells, params=method.params) if cells.n_cells else None
         if start is None:
             return None, np.inf
-    fit, cells = method._fit_ml(cells, start, lambda a, b: field.cells(a, b, own),
-                                {"t_grid_s": 0.0})
+    # no re-grid here: the next sweep's facet is centred at this fit's position
+    fit, cells = method._fit_ml(cells, start, None, {"t_grid_s": 0.0})
     new = _model(fit.params, cells)
     if new is None:
         return None, np.inf

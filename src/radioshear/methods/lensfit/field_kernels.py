@@ -29,7 +29,7 @@ import numba
 import numpy as np
 
 __all__ = ["assign_cells", "cell_geometry", "antenna_vectors", "grid_sorted", "swap_model",
-           "add_model_table", "rotate_samples", "sum_cells"]
+           "add_model_table", "swap_models_table", "rotate_samples", "sum_cells"]
 
 _TWO_PI = 2.0 * math.pi
 _C_LIGHT = 299_792_458.0  # m/s, == constants.SPEED_OF_LIGHT (kept local for numba)
@@ -408,3 +408,35 @@ def sum_cells(ptr, tmp, out):
         out[k, 0] = s0
         out[k, 1] = s1
         out[k, 2] = s2
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True, error_model="numpy")
+def swap_models_table(resid, u, v, ia, ib, old, old_table, new, new_table):
+    """``resid += old - new`` in one pass (:func:`add_model_table` of both models)."""
+    f0, t0 = _f32(old[0]), _f32(old[1])
+    a0, b0, c0 = _f32(old[2]), _f32(old[3]), _f32(old[4])
+    f1, t1 = _f32(new[0]), _f32(new[1])
+    a1, b1, c1 = _f32(new[2]), _f32(new[3]), _f32(new[4])
+    _one = np.float32(1.0)
+    for s in range(resid.shape[0]):
+        i = ia[s]
+        j = ib[s]
+        oa = old_table[i]
+        ob = old_table[j]
+        na = new_table[i]
+        nb = new_table[j]
+        uk = u[s]
+        vk = v[s]
+        uu = uk * uk
+        vv = vk * vk
+        uv = uk * vk
+        q0 = _one / (_one + t0 * (a0 * uu + b0 * vv + c0 * uv))
+        q1 = _one / (_one + t1 * (a1 * uu + b1 * vv + c1 * uv))
+        amp0 = f0 * q0 * math.sqrt(q0)
+        amp1 = f1 * q1 * math.sqrt(q1)
+        dre = amp0 * (ob.real * oa.real + ob.imag * oa.imag) \
+            - amp1 * (nb.real * na.real + nb.imag * na.imag)
+        dim = amp1 * (nb.imag * na.real - nb.real * na.imag) \
+            - amp0 * (ob.imag * oa.real - ob.real * oa.imag)
+        r = resid[s]
+        resid[s] = complex(r.real + dre, r.imag + dim)

@@ -220,8 +220,14 @@ class FieldSamples:
 
     def swap(self, old: SourceModel | None, new: SourceModel | None) -> None:
         """``resid += old - new`` (either may be None)."""
-        from .field_kernels import add_model_table, swap_model
+        from .field_kernels import add_model_table, swap_model, swap_models_table
 
+        if self.antenna_m is not None and self.pixel_rad == 0.0 and old is not None \
+                and new is not None:  # vectorised, one pass
+            swap_models_table(self.resid, self.u, self.v, self.ia, self.ib,
+                              old.coefficients(), self.table(old.direction()),
+                              new.coefficients(), self.table(new.direction()))
+            return
         if self.antenna_m is not None and self.pixel_rad == 0.0:  # vectorised kernel
             for m, sign in ((old, 1.0), (new, -1.0)):
                 if m is not None:
