@@ -173,8 +173,8 @@ def fit_field(vis, sources, *, phase_centre=None, method: LensFit | None = None,
         Most sweeps over the sources (≥ 1; None: 3, the last one the reported fits).
         ``n_iter=1`` fits every source once on the seeded residual (the fastest, but not
         converged: for 50 RadioLensfit2-like sources 80″ apart its shapes are up to
-        0.8 σ from the converged ones, 2.3 σ at 40″; at 80″ the default's shapes are
-        within 0.001 σ of six sweeps': ``benchmarks/RESULTS.md``, issue 14).
+        0.8 σ from the converged ones, 2.4 σ at 40″; the default's are within 0.001 σ
+        and 0.05 σ of six sweeps': ``benchmarks/RESULTS.md``, issue 14).
     params : LensfitParams, dict or None
         Accuracy settings when ``method`` is None; with a method, None or its own.
     flux_jy, scale_arcsec : array_like, shape (nsrc,), or None
