@@ -199,7 +199,7 @@ class LensFit(ShapeMethod):
 
     # -- the fit of one facet --------------------------------------------------------------
     def fit_cells(self, cells: Cells, *, t_grid: float = 0.0, regrid=None,
-                  extras: bool = True) -> FitResult:
+                  extras: bool = True, start: np.ndarray | None = None) -> FitResult:
         """Fit one source on its reduced cells.
 
         Parameters
@@ -213,6 +213,9 @@ class LensFit(ShapeMethod):
         extras : bool
             False: skip what only fills ``extra`` (the posterior when the estimator is
             ``"ml"``, whatever ``both`` says); e1, e2, errors, weight and flag are the same.
+        start : ndarray, shape (6,), or None
+            Start of the ML fit, as :attr:`FitResult.params` (e.g. a catalogue's flux and
+            size); None: :func:`~.fit.initial_guess`.
 
         Returns
         -------
@@ -224,7 +227,8 @@ class LensFit(ShapeMethod):
             flag |= Flag.NON_FINITE
             extra["n_nonfinite"] = float(cells.n_nonfinite)
         t1 = time.perf_counter()
-        start = initial_guess(cells, params=self.params) if cells.n_cells else None
+        if start is None or not cells.n_cells:
+            start = initial_guess(cells, params=self.params) if cells.n_cells else None
         if start is None:
             res = ShapeResult.failed(flag | Flag.NO_SIGNAL, **extra)
             return FitResult(res, np.full(6, np.nan), cells)

@@ -1,0 +1,328 @@
+"""lensfit on a field read from a Measurement Set: the RadioLensfit2 comparison (issue 14).
+
+RadioLensfit2's own MS is not on this machine, so an equivalent one is built with
+radioshear: one 8 h AA4 pointing at the default :class:`~radioshear.config.SimulationConfig`
+(1,853,376 visibilities, one channel), ``--n`` exponential discs with RadioLensfit2-like
+fluxes and sizes (the ``"radiolensfit"`` population preset: flux 50-200 μJy, the SWIRE
+size relation, scale lengths redrawn until they are in 1.2-3.1″, as in RadioLensfit2's
+run), intrinsic ellipticities from the population prior, on a square-ish grid ``--spacing``
+arcsec apart about the phase centre; model visibilities with the w-term
+(:func:`~radioshear.methods.lensfit.predict_source`), radiometer noise
+(:func:`~radioshear.observation.draw_noise` with the instrument's σ), written with
+:func:`radioshear.io.ms.write_ms`.
+
+Then, one thread: :func:`radioshear.methods.lensfit.fit_field_ms` reads the MS once
+(:func:`radioshear.io.ms.read_ms_lensfit`) and fits every source, seeded from the
+catalogue (positions, fluxes and sizes handed over, as to RadioLensfit2).  Reported: read
+seconds and peak RSS (``resource.getrusage``), fit seconds per source (every source, the
+field set-up included), the RMSE of e1/e2 against the truth, median χ²/N and the flagged
+count; with ``--reference`` also the old path (:func:`fit_field_reference`, three passes,
+unseeded) on the same data.  A Markdown block for ``benchmarks/RESULTS.md`` is printed.
+
+Run (the figures in RESULTS.md were made so)::
+
+    nice -n 5 taskset -c 0 .venv/bin/python benchmarks/bench_field_ms.py \\
+        [--spacing 80 40] [--n 50] [--seed 14] [--work /tmp/bench-field-ms] [--reference]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import math
+import os
+import platform
+import resource
+import sys
+import time
+from pathlib import Path
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import numpy as np  # noqa: E402
+
+from radioshear.config import PopulationConfig, SimulationConfig  # noqa: E402
+from radioshear.constants import ARCSEC_TO_RAD, EXPONENTIAL_HLR_PER_SCALE  # noqa: E402
+
+#: RadioLensfit2's run: exponential scale lengths 1.2-3.1″ (issue 14).
+ALPHA_RANGE_ARCSEC = (1.2, 3.1)
+#: The pointing of the built MS (radians).
+PHASE_CENTRE = (1.0, math.radians(-30.0))
+#: RadioLensfit2's figures on its own MS, one thread (issue 14): seconds per source, MB.
+RLF2_SECONDS = (5.2, 5.7)
+RLF2_RSS_MB = 203
+
+
+@dataclasses.dataclass(frozen=True)
+class Truth:
+    """The catalogue of a built field: (nsrc,) arrays; ``ra``/``dec`` radians."""
+
+    ra: np.ndarray
+    dec: np.ndarray
+    flux_jy: np.ndarray
+    scale_arcsec: np.ndarray
+    g1: np.ndarray
+    g2: np.ndarray
+
+
+def grid_offsets(n: int, spacing_arcsec: float) -> np.ndarray:
+    """(n, 2) offsets (x West, y North), arcsec: rows of ``ceil(sqrt(2n))`` about the centre."""
+    ncol = int(math.ceil(math.sqrt(2 * n)))
+    nrow = int(math.ceil(n / ncol))
+    ix, iy = np.meshgrid(np.arange(ncol), np.arange(nrow))
+    xy = np.stack([ix.ravel()[:n] - 0.5 * (ncol - 1), iy.ravel()[:n] - 0.5 * (nrow - 1)], 1)
+    return xy * spacing_arcsec
+
+
+def lm_to_radec(l_, m_, ra0: float, dec0: float):
+    """Inverse SIN projection: ``(ra, dec)`` of direction cosines about ``(ra0, dec0)``."""
+    n_ = np.sqrt(1.0 - l_ * l_ - m_ * m_)
+    dec = np.arcsin(m_ * math.cos(dec0) + n_ * math.sin(dec0))
+    ra = ra0 + np.arctan2(l_, n_ * math.cos(dec0) - m_ * math.sin(dec0))
+    return ra, dec
+
+
+def draw_catalogue(rng: np.random.Generator, n: int, spacing_arcsec: float) -> Truth:
+    """``n`` RadioLensfit2-like exponential discs on a grid about :data:`PHASE_CENTRE`."""
+    from radioshear.population import draw_galaxy
+
+    pop = PopulationConfig(size_preset="radiolensfit")
+    rows = []
+    while len(rows) < n:
+        g = draw_galaxy(rng, pop)
+        alpha = g.hlr_arcsec / EXPONENTIAL_HLR_PER_SCALE
+        if ALPHA_RANGE_ARCSEC[0] <= alpha <= ALPHA_RANGE_ARCSEC[1]:
+            rows.append((g.flux_jy, alpha, g.g1, g.g2))
+    flux, alpha, g1, g2 = (np.array(c) for c in zip(*rows, strict=True))
+    xy = grid_offsets(n, spacing_arcsec) * ARCSEC_TO_RAD
+    ra, dec = lm_to_radec(-xy[:, 0], xy[:, 1], *PHASE_CENTRE)
+    return Truth(ra=ra, dec=dec, flux_jy=flux, scale_arcsec=alpha, g1=g1, g2=g2)
+
+
+def field_visibilities(cfg: SimulationConfig, truth: Truth, rng: np.random.Generator):
+    """The field's noisy visibilities (Visibilities record, radiometer noise)."""
+    from radioshear.methods.lensfit import predict_source, radec_to_lm
+    from radioshear.observation import draw_noise
+    from radioshear.observation.record import Visibilities
+    from radioshear.telescope import instrument
+
+    inst = instrument(cfg.telescope)
+    cov = inst.coverage(PHASE_CENTRE[1])
+    sigma = inst.sigma_rows()
+    vis = Visibilities(uvw_m=cov.uvw_m, freq_hz=inst.freq_hz,
+                       vis=np.zeros((cov.nrow, len(inst.freq_hz)), np.complex128),
+                       sigma=sigma, ant1=cov.ant1, ant2=cov.ant2, time_s=cov.time_s)
+    l_, m_ = radec_to_lm(truth.ra, truth.dec, *PHASE_CENTRE)
+    data = draw_noise(rng, sigma, len(inst.freq_hz))
+    for j in range(len(l_)):
+        p = np.array([truth.flux_jy[j], math.log(truth.scale_arcsec[j] * ARCSEC_TO_RAD),
+                      truth.g1[j], truth.g2[j], 0.0, 0.0])
+        data += predict_source(vis, p, float(l_[j]), float(m_[j]))
+    return dataclasses.replace(vis, vis=data)
+
+
+def build_field_ms(path: Path, *, n: int, spacing_arcsec: float, seed: int,
+                   cfg: SimulationConfig | None = None) -> Truth:
+    """Write the field's MS at ``path`` (replaced) and return its catalogue."""
+    from radioshear.io.ms import write_ms
+    from radioshear.observation import Observation
+
+    cfg = cfg or SimulationConfig()
+    rng = np.random.default_rng(seed)
+    truth = draw_catalogue(rng, n, spacing_arcsec)
+    vis = field_visibilities(cfg, truth, rng)
+    obs = Observation(source_id=0, dirty=np.zeros((1, 1)), psf=np.zeros((2, 2)),
+                      pixel_scale_arcsec=1.0, ra_rad=PHASE_CENTRE[0], dec_rad=PHASE_CENTRE[1],
+                      noise_rms=0.0, visibilities=vis)
+    write_ms(path, obs, telescope=cfg.telescope, overwrite=True)
+    return truth
+
+
+def peak_rss_mb() -> float:
+    """Peak resident set size of this process so far, MB (Linux: ru_maxrss in KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def vm_hwm_mb() -> float:
+    """``VmHWM`` of /proc/self/status (peak RSS of this image, reset by exec), MB."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return float(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float("nan")
+
+
+def measure(ms_path: Path, truth_path: Path, n_iter: int | None, reference: bool) -> dict:
+    """Read the MS once and fit its field (run in a fresh process: peak RSS is its own).
+
+    The stages of :func:`radioshear.methods.lensfit.fit_field_ms`, timed one by one."""
+    from radioshear.io.ms import read_ms
+    from radioshear.methods.lensfit import LensFit, fit_field_reference, radec_to_lm
+    from radioshear.methods.lensfit.field import _fit_samples, _seeds
+    from radioshear.methods.lensfit.field_samples import FieldSamples
+
+    t = np.load(truth_path)
+    method = LensFit(population="radiolensfit", pixel_window=None)
+    out = {"rss_start_mb": peak_rss_mb()}
+    w0, c0 = time.perf_counter(), time.process_time()
+    ms = read_ms(ms_path)
+    out.update(read_s=time.perf_counter() - w0, read_cpu_s=time.process_time() - c0,
+               rss_read_mb=peak_rss_mb(), n_vis=int(ms.visibilities.vis.size),
+               n_flagged_vis=int(np.count_nonzero(ms.visibilities.flag)))
+    l_, m_ = radec_to_lm(t["ra"], t["dec"], ms.ra_rad, ms.dec_rad)
+    src = np.stack([l_, m_], 1)
+    vis_ref = ms.visibilities if reference else None
+    w0, c0 = time.perf_counter(), time.process_time()
+    field = FieldSamples.build(ms.visibilities, method)
+    del ms
+    out["prepare_s"] = time.perf_counter() - w0
+    seeds = _seeds(src, t["flux_jy"], t["scale_arcsec"])
+    res = _fit_samples(field, src, method, seeds, n_iter)
+    n = len(res)
+    out.update(fit_s_per_source=(time.perf_counter() - w0) / n,
+               fit_cpu_s_per_source=(time.process_time() - c0) / n,
+               rss_peak_mb=peak_rss_mb(), vm_hwm_mb=vm_hwm_mb(), results=_summary(res, t))
+    if reference:
+        w0, c0 = time.perf_counter(), time.process_time()
+        ref = fit_field_reference(vis_ref, src, method=method, n_iter=3)
+        out.update(ref_s_per_source=(time.perf_counter() - w0) / n,
+                   ref_cpu_s_per_source=(time.process_time() - c0) / n,
+                   ref_results=_summary(ref, t))
+    return out
+
+
+def _summary(res, t) -> dict:
+    e = np.array([[r.e1, r.e2, r.e1_err, r.e2_err] for r in res])
+    ok = np.array([r.flag == 0 for r in res])
+    return {"e": e.tolist(), "n_flagged": int((~ok).sum()),
+            "rmse_e1": float(np.sqrt(np.mean((e[ok, 0] - t["g1"][ok]) ** 2))),
+            "rmse_e2": float(np.sqrt(np.mean((e[ok, 1] - t["g2"][ok]) ** 2))),
+            "chi2_per_dof_median": float(np.median([r.extra.get("chi2_per_dof", np.nan)
+                                                    for r in res])),
+            "n_regridded": int(sum(r.extra.get("regridded", 0) for r in res))}
+
+
+def _child(args_list: list[str], what: str = "--measure") -> dict:
+    """Run :func:`measure` (or the build) in a fresh interpreter; its JSON result.
+
+    Linux keeps a process's peak RSS (``ru_maxrss``) across ``fork`` and ``exec``, so the
+    parent stays small: it builds nothing itself."""
+    import json
+    import subprocess
+
+    cmd = [sys.executable, __file__, what, *args_list]
+    done = subprocess.run(cmd, check=True, capture_output=True, text=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _max_dev(a: dict, b: dict) -> float:
+    """Largest |Δe| / σ between two result summaries."""
+    ea, eb = np.array(a["e"]), np.array(b["e"])
+    return float(np.max(np.abs(ea[:, :2] - eb[:, :2]) / eb[:, 2:4]))
+
+
+def _markdown(rows: list[dict], argv: list[str]) -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    lines = [
+        f"### lensfit on a field read from a Measurement Set ({datetime.date.today()})",
+        "",
+        f"Machine: {cpu}, {os.cpu_count()} cores, shared (load average "
+        f"{rows[0]['load']:.1f} at the start); one thread. Command: "
+        f"`{' '.join(['python', 'benchmarks/bench_field_ms.py', *argv])}`.",
+        "MS built by radioshear (RadioLensfit2's own MS is not on this machine): default "
+        "8 h AA4 track, 1 channel, radiometer noise, RadioLensfit2-like exponential discs "
+        "(scale lengths 1.2-3.1″); catalogue positions, fluxes and sizes handed over; "
+        "`LensFit(population=\"radiolensfit\", pixel_window=None)` (ML and posterior mean).",
+        "",
+        "| spacing | sweeps | read s | read peak RSS MB | fit s/source (wall, CPU) | × vs "
+        "RadioLensfit2 5.2-5.7 s | RMSE e1, e2 | max Δe vs ≤ 6 sweeps (σ) | χ²/N | flagged "
+        "| regridded | peak RSS MB |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        s = r["results"]
+        wall = r["fit_s_per_source"]
+        lines.append(
+            f"| {r['spacing']:.0f}″ | {r['sweeps']} | {r['read_s']:.2f} | "
+            f"{r['rss_read_mb']:.0f} | {wall:.3f}, {r['fit_cpu_s_per_source']:.3f} | "
+            f"{RLF2_SECONDS[0] / wall:.0f}-{RLF2_SECONDS[1] / wall:.0f} | "
+            f"{s['rmse_e1']:.4f}, {s['rmse_e2']:.4f} | {r['dev_sigma']:.3f} | "
+            f"{s['chi2_per_dof_median']:.4f} | {s['n_flagged']} | {s['n_regridded']} | "
+            f"{r['rss_peak_mb']:.0f} |")
+        if "ref_s_per_source" in r:
+            q = r["ref_results"]
+            lines.append(
+                f"| {r['spacing']:.0f}″ | old path, 3 passes | | | "
+                f"{r['ref_s_per_source']:.3f}, {r['ref_cpu_s_per_source']:.3f} | "
+                f"{RLF2_SECONDS[0] / r['ref_s_per_source']:.1f}-"
+                f"{RLF2_SECONDS[1] / r['ref_s_per_source']:.1f} | "
+                f"{q['rmse_e1']:.4f}, {q['rmse_e2']:.4f} | {r['ref_dev_sigma']:.3f} | "
+                f"{q['chi2_per_dof_median']:.4f} | {q['n_flagged']} | {q['n_regridded']} | |")
+    lines += ["", f"RadioLensfit2 (issue 14, its own MS, one thread): "
+              f"{RLF2_SECONDS[0]}-{RLF2_SECONDS[1]} s per source, {RLF2_RSS_MB} MB."]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import json
+
+    argv = sys.argv[1:] if argv is None else argv
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--spacing", type=float, nargs="+", default=[80.0, 40.0])
+    p.add_argument("--n", type=int, default=50)
+    p.add_argument("--seed", type=int, default=14)
+    p.add_argument("--work", type=Path, default=Path("/tmp/bench-field-ms"))
+    p.add_argument("--reference", action="store_true", help="also time the old path")
+    p.add_argument("--measure", nargs=4, metavar=("MS", "TRUTH", "N_ITER", "REF"),
+                   help=argparse.SUPPRESS)
+    p.add_argument("--build", nargs=5, metavar=("MS", "TRUTH", "N", "SPACING", "SEED"),
+                   help=argparse.SUPPRESS)
+    a = p.parse_args(argv)
+    if a.build:
+        ms, truth_path, n, spacing, seed = a.build
+        truth = build_field_ms(Path(ms), n=int(n), spacing_arcsec=float(spacing),
+                               seed=int(seed))
+        np.savez(truth_path, **dataclasses.asdict(truth))
+        print(json.dumps({"built": ms}))
+        return 0
+    if a.measure:
+        ms, truth, n_iter, ref = a.measure
+        out = measure(Path(ms), Path(truth), None if n_iter == "None" else int(n_iter),
+                      ref == "1")
+        print(json.dumps(out))
+        return 0
+    a.work.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for spacing in a.spacing:
+        ms = a.work / f"field-{spacing:g}.ms"
+        truth_path = a.work / f"field-{spacing:g}-truth.npz"
+        _child([str(ms), str(truth_path), str(a.n), str(spacing), str(a.seed)], "--build")
+        load = os.getloadavg()[0]
+        conv = _child([str(ms), str(truth_path), "None", "1" if a.reference else "0"])
+        one = _child([str(ms), str(truth_path), "1", "0"])
+        six = _child([str(ms), str(truth_path), "6", "0"])
+        for sweeps, r in (("1", one), ("≤ 3 (default)", conv), ("≤ 6", six)):
+            r.update(spacing=spacing, sweeps=sweeps, load=load,
+                     dev_sigma=_max_dev(r["results"], six["results"]))
+            if "ref_results" in r:
+                r["ref_dev_sigma"] = _max_dev(r["ref_results"], six["results"])
+            rows.append(r)
+            print(json.dumps({k: v for k, v in r.items() if "results" not in k}),
+                  file=sys.stderr)
+    print(_markdown(rows, argv))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
