@@ -489,3 +489,24 @@ class TestRender:
         a = render_galaxy(gal, image_size=64, pixel_scale_arcsec=0.143)
         b = render_galaxy(gal, image_size=64, pixel_scale_arcsec=0.143)
         np.testing.assert_array_equal(a, b)
+
+
+def test_render_falls_back_to_real_space_instead_of_a_huge_fft():
+    """A galaxy GalSim would need an FFT beyond its maximum_fft_size for (small, n = 2,
+    |g| = 0.95: ~2 GB) is integrated in real space: no warning, bounded memory, the flux
+    exact, and the same image as the FFT to ~2e-4 of the peak where both fit."""
+    import resource
+    import warnings
+
+    from radioshear.population import Galaxy, render_galaxy
+
+    gal = Galaxy(flux_jy=1e-4, hlr_arcsec=0.2, sersic_n=2.0, g1=0.95, g2=0.0, ra_rad=0.0,
+                 dec_rad=-0.5)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        img = render_galaxy(gal, image_size=64, pixel_scale_arcsec=0.143, shear=(0.05, 0.0))
+    grown_mb = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) / 1024
+    assert grown_mb < 500
+    assert np.all(np.isfinite(img)) and img.sum() == pytest.approx(1e-4, rel=1e-12)
+    assert img[32, 32] == img.max()

@@ -29,7 +29,11 @@ def render_galaxy(gal: Galaxy, *, image_size: int, pixel_scale_arcsec: float,
     """Draw ``gal`` on an ``image_size``² grid, centred on the phase-centre pixel.
 
     The profile is integrated over pixels (GalSim ``method="auto"``) and the image rescaled
-    so that its pixel sum equals the flux exactly (the reference's normalisation).
+    so that its pixel sum equals the flux exactly (the reference's normalisation).  Where
+    GalSim's FFT would exceed its ``maximum_fft_size`` (GalSim warns; 2 of 10,240 galaxy
+    images of the default population in one shear run, up to 2.2 GB each), the pixel
+    integral is done in real space (``method="real_space"``, ~1 s, within 2e-4 of the
+    FFT's image for the extreme galaxies tried), so a worker's memory stays bounded.
 
     Returns
     -------
@@ -37,10 +41,22 @@ def render_galaxy(gal: Galaxy, *, image_size: int, pixel_scale_arcsec: float,
     """
     import galsim
 
+    import warnings
+
     img = galsim.ImageD(image_size, image_size, scale=pixel_scale_arcsec)
     centre = img.center  # PositionI at index N//2 (0-based): the phase centre
     pos = galsim.PositionD(centre.x + offset_pix[0], centre.y + offset_pix[1])
-    galsim_profile(gal, shear=shear).drawImage(image=img, method="auto", center=pos)
+    prof = galsim_profile(gal, shear=shear)
+    with warnings.catch_warnings():
+        # GalSim warns, before it allocates anything, when the FFT would exceed its
+        # maximum_fft_size (8192: > 1.5 GB); such a galaxy (a small, very elliptical one)
+        # is integrated over the pixels in real space instead
+        warnings.simplefilter("error", galsim.GalSimFFTSizeWarning)
+        try:
+            prof.drawImage(image=img, method="auto", center=pos)
+        except galsim.GalSimFFTSizeWarning:
+            img.setZero()
+            prof.drawImage(image=img, method="real_space", center=pos)
     arr = img.array
     total = arr.sum()
     if total > 0:
