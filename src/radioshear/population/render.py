@@ -39,9 +39,9 @@ def render_galaxy(gal: Galaxy, *, image_size: int, pixel_scale_arcsec: float,
     -------
     ndarray, shape (image_size, image_size), float64, Jy / pixel, ``[iy, ix]``
     """
-    import galsim
-
     import warnings
+
+    import galsim
 
     img = galsim.ImageD(image_size, image_size, scale=pixel_scale_arcsec)
     centre = img.center  # PositionI at index N//2 (0-based): the phase centre
