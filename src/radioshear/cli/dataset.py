@@ -65,6 +65,10 @@ def add_parsers(sub) -> None:
     m.add_argument("--config", help="TOML configuration: the [imaging] table is used")
     m.add_argument("--data-column", default="DATA", help="MAIN column to image (DATA)")
     m.add_argument("--field", type=int_arg(0), default=0, help="FIELD_ID (0)")
+    m.add_argument("--sigma", choices=("column", "radiometer", "scatter"), default="column",
+                   help="where each visibility's noise comes from: the SIGMA/WEIGHT columns "
+                        "(default), the radiometer equation, or the data's scatter (for an "
+                        "MS whose noise column is zero)")
 
 
 def _simulate(a) -> int:
@@ -144,13 +148,13 @@ def _info(a) -> int:
     return 0
 
 
-def _read_ms_observation(path, cfg, data_column: str, field_id: int):
+def _read_ms_observation(path, cfg, data_column: str, field_id: int, sigma: str = "column"):
     """The imaged observation of a Measurement Set (:func:`radioshear.io.ms.read_ms`, then
     :func:`radioshear.imaging.image_visibilities`)."""
     from ..io.ms import read_ms_observation
 
     return read_ms_observation(path, imaging=cfg.imaging, data_column=data_column,
-                               field_id=field_id)
+                               field_id=field_id, sigma=sigma)
 
 
 def _measure(a) -> int:
@@ -167,7 +171,7 @@ def _measure(a) -> int:
     except (TypeError, ValueError) as exc:  # an option the method does not take
         raise ConfigError("options", a.method_options,
                           f"options {a.method!r} accepts ({exc})") from None
-    obs = _read_ms_observation(a.ms, cfg, a.data_column, a.field)
+    obs = _read_ms_observation(a.ms, cfg, a.data_column, a.field, a.sigma)
     res = method.measure(obs)
     from ..io.atomic import to_jsonable
 

@@ -22,6 +22,7 @@ _SUBTABLE_COLUMNS = {
     "DATA_DESCRIPTION": ("SPECTRAL_WINDOW_ID", "POLARIZATION_ID"),
     "POLARIZATION": ("CORR_TYPE", "NUM_CORR"),
     "FIELD": ("PHASE_DIR",),
+    "ANTENNA": ("DISH_DIAMETER",),  # sigma="radiometer" only
 }
 
 
@@ -146,7 +147,7 @@ class MeasurementSetVisibilities:
                                   ra_rad=self.ra_rad, dec_rad=self.dec_rad)
 
 
-def read_ms(path, *, data_column: str = "DATA", field_id: int = 0
+def read_ms(path, *, data_column: str = "DATA", field_id: int = 0, sigma: str = "column"
             ) -> MeasurementSetVisibilities:
     """Read the Stokes-I visibilities of one field of a Measurement Set.
 
@@ -172,6 +173,9 @@ def read_ms(path, *, data_column: str = "DATA", field_id: int = 0
         MAIN column of the visibilities, Jy.
     field_id : int
         Rows of this FIELD_ID are read; its ``PHASE_DIR`` is the phase centre.
+    sigma : {"column", "radiometer", "scatter"}
+        Where σ comes from (:mod:`~radioshear.io.ms.noise`): the noise column (default),
+        the radiometer equation, or the data's robust scatter.
 
     Returns
     -------
@@ -187,6 +191,11 @@ def read_ms(path, *, data_column: str = "DATA", field_id: int = 0
         not finite, or unflagged UVW all zero or all on one line (rows with a non-finite
         UVW are flagged and dropped).
     """
+    from ...errors import ConfigError
+    from .noise import SIGMA_SOURCES
+
+    if sigma not in SIGMA_SOURCES:
+        raise ConfigError("sigma", sigma, f"one of {SIGMA_SOURCES}")
     path = Path(path)
     if not path.exists():
         raise MeasurementSetError(f"{path}: no such Measurement Set (expected an MS "
@@ -195,7 +204,7 @@ def read_ms(path, *, data_column: str = "DATA", field_id: int = 0
         raise MeasurementSetError(f"{path}: not a Measurement Set (expected a casacore table "
                                   "directory with a table.dat)")
     try:
-        cols = _read_tables(path, data_column, int(field_id))
+        cols = _read_tables(path, data_column, int(field_id), sigma)
     except MeasurementSetError:
         raise
     except (RuntimeError, OSError) as exc:
@@ -204,13 +213,14 @@ def read_ms(path, *, data_column: str = "DATA", field_id: int = 0
 
 
 def read_ms_observation(path, *, imaging: ImagingConfig, data_column: str = "DATA",
+                        sigma: str = "column",
                         field_id: int = 0, source_id: int = 0) -> Observation:
     """Read a Measurement Set and image it: :func:`read_ms`, then
     :func:`radioshear.imaging.image_visibilities` (weights from ``imaging``, dirty image and
     2N×2N PSF divided by the sum of the weights, exact noise RMS) -- the
     :class:`~radioshear.observation.Observation` of a simulated source with the same
     visibilities (``true_image`` None, ``visibilities.model`` None)."""
-    return read_ms(path, data_column=data_column, field_id=field_id).observation(
+    return read_ms(path, data_column=data_column, field_id=field_id, sigma=sigma).observation(
         imaging, source_id=int(source_id))
 
 
@@ -271,8 +281,9 @@ def _setup(stack, path: Path, ddid: int, field_id: int):
     return freq, corr, phase_dir
 
 
-def _read_tables(path: Path, data_column: str, field_id: int) -> dict:
-    """Every column and subtable value the reader needs, as arrays (tables closed)."""
+def _read_tables(path: Path, data_column: str, field_id: int, source: str = "column") -> dict:
+    """Every column and subtable value the reader needs, as arrays (tables closed); σ from
+    ``source`` (:mod:`~radioshear.io.ms.noise`)."""
     with contextlib.ExitStack() as stack:
         sel, ddid = _main_rows(stack, path, data_column, field_id)
         freq, corr, phase_dir = _setup(stack, path, ddid, field_id)
@@ -295,7 +306,12 @@ def _read_tables(path: Path, data_column: str, field_id: int) -> dict:
         time = _column(sel, "TIME", path, np.float64)
         interval = (_column(sel, "INTERVAL", path, np.float64) if "INTERVAL" in cols
                     else np.zeros(nrow))
-        sigma, sigma_column = _read_sigma(sel, cols, data_column, (nrow, nchan, ncorr), path)
+        if source == "column":
+            sigma, sigma_column = _read_sigma(sel, cols, data_column, (nrow, nchan, ncorr),
+                                              path)
+        else:
+            sigma, sigma_column = _derived_sigma(stack, sel, source, cols, ddid, data, flag,
+                                                 ant1, ant2, interval, path)
     return dict(freq=freq, corr=corr, phase_dir=phase_dir, uvw=uvw, data=data, flag=flag,
                 ant1=ant1, ant2=ant2, time=time, interval=interval, sigma=sigma,
                 sigma_column=sigma_column)
@@ -376,8 +392,31 @@ def _refuse_all_flagged(c: dict, path: Path, field_id: int) -> None:
         raise MeasurementSetError(
             f"{path}: column {c['sigma_column']} gives no positive finite noise on any "
             f"unflagged visibility of field {field_id} (e.g. all zero, as some simulators "
-            "write it); radioshear needs each visibility's sigma (SIGMA or WEIGHT)")
+            "write it); radioshear needs each visibility's sigma: read with "
+            "sigma='radiometer' (the radiometer equation) or sigma='scatter' (the data's "
+            "scatter)")
     raise MeasurementSetError(f"{path}: every visibility of field {field_id} is flagged")
+
+
+def _derived_sigma(stack, sel, source: str, cols: set, ddid: int, data, flag, ant1, ant2,
+                   interval, path: Path):
+    """σ from the radiometer equation or the data's scatter, and a label for messages."""
+    from .noise import radiometer_sigma, scatter_sigma
+
+    if source == "scatter":
+        return scatter_sigma(data, flag, path), "the data's scatter"
+    exposure = _column(sel, "EXPOSURE", path, np.float64) if "EXPOSURE" in cols else interval
+    dd = stack.enter_context(_subtable(path, "DATA_DESCRIPTION"))
+    spw_id = int(_cell(dd, "SPECTRAL_WINDOW_ID", ddid, "DATA_DESCRIPTION", path))
+    spw = stack.enter_context(_subtable(path, "SPECTRAL_WINDOW"))
+    if "CHAN_WIDTH" not in spw.colnames():
+        raise MeasurementSetError(f"{path}: the SPECTRAL_WINDOW subtable has no CHAN_WIDTH "
+                                  "(sigma='radiometer' needs each channel's width)")
+    width = np.asarray(_cell(spw, "CHAN_WIDTH", spw_id, "SPECTRAL_WINDOW", path), np.float64)
+    ant = stack.enter_context(_subtable(path, "ANTENNA"))
+    diameter = _column(ant, "DISH_DIAMETER", path, np.float64)
+    return radiometer_sigma(diameter, ant1, ant2, exposure, width.reshape(-1),
+                            data.shape[2], path), "the radiometer equation"
 
 
 def _read_sigma(t, cols: set, data_column: str, shape: tuple, path: Path):

@@ -202,6 +202,7 @@ def fit_field(vis, sources, *, phase_centre=None, method: LensFit | None = None,
 
 
 def fit_field_ms(path, sources, *, data_column: str = "DATA", field_id: int = 0,
+                 sigma: str = "column",
                  method: LensFit | None = None, n_iter: int | None = None,
                  params: LensfitParams | dict | None = None, flux_jy=None,
                  scale_arcsec=None) -> list[ShapeResult]:
@@ -216,8 +217,9 @@ def fit_field_ms(path, sources, *, data_column: str = "DATA", field_id: int = 0,
         The MS directory.
     sources : array_like, shape (nsrc, 2)
         ``(ra, dec)`` of each source, radians (J2000, as the field's ``PHASE_DIR``).
-    data_column, field_id
-        As :func:`~radioshear.io.ms.read_ms`.
+    data_column, field_id, sigma
+        As :func:`~radioshear.io.ms.read_ms` (``sigma="radiometer"`` or ``"scatter"`` for
+        a Measurement Set whose noise column is zero, as RadioLensfit2's simulator writes).
     method, n_iter, params, flux_jy, scale_arcsec
         As :func:`fit_field`.
 
@@ -232,7 +234,7 @@ def fit_field_ms(path, sources, *, data_column: str = "DATA", field_id: int = 0,
 
     radec, method = field_inputs(sources, None, method, n_iter, params)
     seeds = _seeds(radec, flux_jy, scale_arcsec)  # validated here, placed below
-    ms = read_ms(path, data_column=data_column, field_id=field_id)
+    ms = read_ms(path, data_column=data_column, field_id=field_id, sigma=sigma)
     l_, m_ = radec_to_lm(radec[:, 0], radec[:, 1], ms.ra_rad, ms.dec_rad)
     src = np.stack([l_, m_], axis=1)
     if seeds is not None:
