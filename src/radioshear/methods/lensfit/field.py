@@ -311,12 +311,6 @@ def _ml_sweep_one(field: FieldSamples, method: LensFit, catalogue, own, fitted: 
         start = initial_guess(cells, params=method.params) if cells.n_cells else None
         if start is None:
             return None, np.inf
-    if own is not None:
-        # an ML sweep only makes the neighbours' models: fit on the cells that carry this
-        # source's signal (the posterior's pruning rule, Cells.pruned, at the model's
-        # flux and shape and down to a quarter of its scale length); the reported fit
-        # (_full_fit) uses every cell
-        cells = cells.pruned(start, start[1] - math.log(4.0), method.params.prune_chi2_budget)
     # no re-grid here: the next sweep's facet is centred at this fit's position
     fit, cells = method._fit_ml(cells, start, None, {"t_grid_s": 0.0})
     new = _model(fit.params, cells)
