@@ -65,6 +65,10 @@ def add_parsers(sub) -> None:
     m.add_argument("--config", help="TOML configuration: the [imaging] table is used")
     m.add_argument("--data-column", default="DATA", help="MAIN column to image (DATA)")
     m.add_argument("--field", type=int_arg(0), default=0, help="FIELD_ID (0)")
+    m.add_argument("--catalog", help="FITS table of the field's sources (ra_deg, dec_deg; "
+                   "optional flux_jy with scale_arcsec or hlr_arcsec for seed models): "
+                   "measure every source of the field (lensfit) into --out")
+    m.add_argument("--out", help="with --catalog: the shape catalogue to write (FITS)")
     m.add_argument("--sigma", choices=("column", "radiometer", "scatter"), default="column",
                    help="where each visibility's noise comes from: the SIGMA/WEIGHT columns "
                         "(default), the radiometer equation, or the data's scatter (for an "
@@ -148,6 +152,36 @@ def _info(a) -> int:
     return 0
 
 
+def _measure_field(a, method) -> int:
+    """``measure FIELD.ms --catalog CAT --out SHAPES``: every catalogue source of the field,
+    fitted jointly from the MS read once (lensfit's :func:`fit_field_ms`)."""
+    import numpy as np
+
+    from ..errors import ConfigError
+    from ..io.catalogues import read_source_catalogue, write_shape_catalogue
+    from ..methods.lensfit import LensFit, fit_field_ms
+
+    if a.catalog is None or a.out is None:
+        raise ConfigError("catalog" if a.catalog is None else "out", None,
+                          "both --catalog and --out to measure a field")
+    if not isinstance(method, LensFit):
+        raise ConfigError("method", a.method, "lensfit with --catalog (the image methods need "
+                          "source separation in fields, not yet built)")
+    cat = read_source_catalogue(a.catalog)
+    seeds = {k: cat[k] for k in ("flux_jy", "scale_arcsec") if k in cat}
+    res = fit_field_ms(a.ms, np.stack([cat["ra_rad"], cat["dec_rad"]], axis=1),
+                       data_column=a.data_column, field_id=a.field, sigma=a.sigma,
+                       method=method, **seeds)
+    out = write_shape_catalogue(a.out, ra_rad=cat["ra_rad"], dec_rad=cat["dec_rad"],
+                                results={a.method: res},
+                                meta={"ms": str(a.ms), "sigma": a.sigma,
+                                      "seeded": bool(seeds)})
+    n_bad = sum(1 for r in res if r.flag)
+    print(f"measured {len(res)} sources ({n_bad} flagged) of {a.ms} with {a.method}: "
+          f"wrote {out}")
+    return 0
+
+
 def _read_ms_observation(path, cfg, data_column: str, field_id: int, sigma: str = "column"):
     """The imaged observation of a Measurement Set (:func:`radioshear.io.ms.read_ms`, then
     :func:`radioshear.imaging.image_visibilities`)."""
@@ -171,6 +205,8 @@ def _measure(a) -> int:
     except (TypeError, ValueError) as exc:  # an option the method does not take
         raise ConfigError("options", a.method_options,
                           f"options {a.method!r} accepts ({exc})") from None
+    if a.catalog is not None or a.out is not None:
+        return _measure_field(a, method)
     obs = _read_ms_observation(a.ms, cfg, a.data_column, a.field, a.sigma)
     res = method.measure(obs)
     from ..io.atomic import to_jsonable

@@ -1,0 +1,112 @@
+"""Source catalogues in and shape catalogues out, for a field measured from a Measurement Set.
+
+Input (:func:`read_source_catalogue`): a FITS table, one row per source, with ``ra_deg``
+and ``dec_deg`` (J2000, degrees) and, optionally, ``flux_jy`` with ``scale_arcsec`` (the
+exponential scale length α) or ``hlr_arcsec`` (α = hlr / 1.678): the round seed models of
+:func:`radioshear.methods.lensfit.fit_field`.
+
+Output (:func:`write_shape_catalogue`): a FITS table with ``ra_deg``, ``dec_deg``,
+``flux_jy`` (the method's fitted flux) and, per method, ``e1_<m>``, ``e2_<m>``,
+``e1_err_<m>``, ``e2_err_<m>``, ``flag_<m>`` (0 = good).  The header states the
+ellipticity convention (``ELLCONV``): radioshear's g, the reduced shear of GalSim's
+``Shear(g1, g2)``, angles from +x (West) towards +y (North) (:mod:`radioshear.conventions`);
+RadioLensfit2's e is ``(g1, -g2)``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DataError
+
+__all__ = ["read_source_catalogue", "write_shape_catalogue", "ELLIPTICITY_CONVENTION"]
+
+#: The header's ``ELLCONV`` (one FITS card: ≤ 68 characters).
+ELLIPTICITY_CONVENTION = "g, reduced shear; angle from +x West to +y North; RL2 e=(g1,-g2)"
+
+
+def read_source_catalogue(path) -> dict:
+    """``ra_rad``, ``dec_rad`` (n,) and, when the table has them, ``flux_jy`` and
+    ``scale_arcsec`` (n,) of a source catalogue (module docstring).
+
+    Raises
+    ------
+    DataError
+        The file is missing or not a FITS table, lacks ``ra_deg``/``dec_deg``, has no rows,
+        or has values that are not finite (or fluxes/sizes not positive).
+    """
+    from astropy.table import Table
+
+    from ..constants import EXPONENTIAL_HLR_PER_SCALE
+
+    path = Path(path)
+    try:
+        t = Table.read(path, format="fits")
+    except (OSError, ValueError, TypeError) as exc:
+        raise DataError(f"{path}: not a readable FITS table ({exc})") from None
+    missing = [c for c in ("ra_deg", "dec_deg") if c not in t.colnames]
+    if missing:
+        raise DataError(f"{path}: the catalogue has no column {', '.join(missing)} "
+                        "(expected ra_deg, dec_deg in degrees)")
+    if len(t) == 0:
+        raise DataError(f"{path}: the catalogue has no rows")
+    out = {"ra_rad": np.deg2rad(_finite(t, "ra_deg", path)),
+           "dec_rad": np.deg2rad(_finite(t, "dec_deg", path))}
+    if np.any(np.abs(out["dec_rad"]) > 0.5 * np.pi):
+        raise DataError(f"{path}: column dec_deg has values outside [-90, 90]")
+    if "flux_jy" in t.colnames:
+        size = ("scale_arcsec" if "scale_arcsec" in t.colnames
+                else "hlr_arcsec" if "hlr_arcsec" in t.colnames else None)
+        if size is None:
+            raise DataError(f"{path}: flux_jy without scale_arcsec or hlr_arcsec (the seed "
+                            "models need both a flux and a size)")
+        out["flux_jy"] = _finite(t, "flux_jy", path, positive=True)
+        scale = _finite(t, size, path, positive=True)
+        out["scale_arcsec"] = scale if size == "scale_arcsec" \
+            else scale / EXPONENTIAL_HLR_PER_SCALE
+    return out
+
+
+def _finite(t, name: str, path: Path, *, positive: bool = False) -> np.ndarray:
+    try:
+        v = np.asarray(t[name], dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise DataError(f"{path}: column {name} is not numeric") from None
+    if not np.all(np.isfinite(v)) or (positive and not np.all(v > 0)):
+        raise DataError(f"{path}: column {name} has values that are not "
+                        f"{'positive and ' if positive else ''}finite")
+    return v
+
+
+def write_shape_catalogue(path, *, ra_rad, dec_rad, results: dict, meta: dict) -> Path:
+    """Write the shape catalogue (module docstring), atomically.
+
+    Parameters
+    ----------
+    ra_rad, dec_rad : ndarray, shape (n,)
+    results : dict of str -> list of ShapeResult
+        Per method name, one result per source (``extra["flux_jy"]`` is the fitted flux).
+    meta : dict
+        Header keywords (MS path, σ source, ...), besides ``ELLCONV`` and ``METHODS``.
+    """
+    from astropy.table import Table
+
+    from .tables import write_table
+
+    t = Table()
+    t["ra_deg"] = np.rad2deg(np.asarray(ra_rad, float))
+    t["dec_deg"] = np.rad2deg(np.asarray(dec_rad, float))
+    first = next(iter(results.values()))
+    t["flux_jy"] = [float(r.extra.get("flux_jy", np.nan)) for r in first]
+    for name, res in results.items():
+        t[f"e1_{name}"] = [r.e1 for r in res]
+        t[f"e2_{name}"] = [r.e2 for r in res]
+        t[f"e1_err_{name}"] = [r.e1_err for r in res]
+        t[f"e2_err_{name}"] = [r.e2_err for r in res]
+        t[f"flag_{name}"] = np.asarray([int(r.flag) for r in res], np.int64)
+    t.meta["ELLCONV"] = ELLIPTICITY_CONVENTION
+    t.meta["METHODS"] = ",".join(results)
+    t.meta.update({k.upper()[:8]: v for k, v in meta.items()})
+    return write_table(path, t)

@@ -1,0 +1,82 @@
+"""`radioshear measure FIELD.ms --catalog CAT.fits --out SHAPES.fits`: a field of the tiny
+track (three exponential discs 20-40″ apart, noise-free), measured from its MS."""
+
+import math
+
+import numpy as np
+import pytest
+from astropy.table import Table
+
+from radioshear.cli import main
+from radioshear.constants import ARCSEC_TO_RAD
+from radioshear.methods.lensfit import predict_source
+from radioshear.observation import Observation, Visibilities
+
+GALS = [(1.5e-4, 0.35, 0.2, -0.1), (2e-4, 0.5, -0.15, 0.25), (1.2e-4, 0.4, 0.05, 0.3)]
+OFFSETS = [(25.0, 0.0), (-15.0, 20.0), (0.0, -30.0)]  # ″ West, North
+CENTRE = (1.0, -0.5)
+
+
+@pytest.fixture(scope="module")
+def field(tiny_cfg, tiny_coverage, tmp_path_factory):
+    from radioshear.io import ms
+
+    inst, c = tiny_coverage
+    vis = Visibilities(uvw_m=c.uvw_m, freq_hz=inst.freq_hz,
+                       vis=np.zeros((c.nrow, 1), np.complex128), sigma=inst.sigma_rows(),
+                       ant1=c.ant1, ant2=c.ant2, time_s=c.time_s)
+    data, ra, dec = 0.0, [], []
+    for (flux, alpha, g1, g2), (x, y) in zip(GALS, OFFSETS, strict=True):
+        l_, m_ = -x * ARCSEC_TO_RAD, y * ARCSEC_TO_RAD
+        data = data + predict_source(vis, np.array([flux, math.log(alpha * ARCSEC_TO_RAD),
+                                                    g1, g2, 0, 0]), l_, m_)
+        n_ = math.sqrt(1 - l_ * l_ - m_ * m_)
+        dec.append(math.asin(m_ * math.cos(CENTRE[1]) + n_ * math.sin(CENTRE[1])))
+        ra.append(CENTRE[0] + math.atan2(l_, n_ * math.cos(CENTRE[1])
+                                         - m_ * math.sin(CENTRE[1])))
+    obs = Observation(source_id=0, dirty=np.zeros((1, 1)), psf=np.zeros((2, 2)),
+                      pixel_scale_arcsec=1.0, ra_rad=CENTRE[0], dec_rad=CENTRE[1],
+                      noise_rms=0.0, visibilities=Visibilities(**{**vis.__dict__, "vis": data}))
+    root = tmp_path_factory.mktemp("field")
+    path = ms.write_ms(root / "field.ms", obs, telescope=tiny_cfg.telescope)
+    cat = Table({"ra_deg": np.rad2deg(ra), "dec_deg": np.rad2deg(dec),
+                 "flux_jy": [g[0] for g in GALS], "scale_arcsec": [g[1] for g in GALS]})
+    cat.write(root / "cat.fits")
+    return path, root / "cat.fits", root
+
+
+def test_measure_field_writes_the_shape_catalogue(field, capsys):
+    path, cat, root = field
+    out = root / "shapes.fits"
+    assert main(["measure", str(path), "--method", "lensfit", "--catalog", str(cat),
+                 "--out", str(out), "--method-options", '{"pixel_window": null}']) == 0
+    t = Table.read(out)
+    for col in ("ra_deg", "dec_deg", "flux_jy", "e1_lensfit", "e2_lensfit", "e1_err_lensfit",
+                "e2_err_lensfit", "flag_lensfit"):
+        assert col in t.colnames, col
+    assert "RL2" in t.meta["ELLCONV"] and t.meta["METHODS"] == "lensfit"
+    assert np.all(t["flag_lensfit"] == 0)
+    # noise-free: the true g (radioshear's convention) and flux come back
+    np.testing.assert_allclose(t["e1_lensfit"], [g[2] for g in GALS], atol=2e-3)
+    np.testing.assert_allclose(t["e2_lensfit"], [g[3] for g in GALS], atol=2e-3)
+    np.testing.assert_allclose(t["flux_jy"], [g[0] for g in GALS], rtol=1e-2)
+    assert "measured 3 sources (0 flagged)" in capsys.readouterr().out
+
+
+def test_measure_field_bad_input_is_one_line(field, tmp_path, capsys):
+    path, cat, root = field
+    bad = tmp_path / "bad.fits"
+    Table({"ra": [1.0], "dec_deg": [0.0]}).write(bad)
+    cases = [
+        ["--method", "lensfit", "--catalog", str(bad), "--out", str(tmp_path / "a.fits")],
+        ["--method", "moments", "--catalog", str(cat), "--out", str(tmp_path / "b.fits")],
+        ["--method", "lensfit", "--catalog", str(cat)],
+        ["--method", "lensfit", "--catalog", str(tmp_path / "none.fits"), "--out",
+         str(tmp_path / "c.fits")],
+    ]
+    for args in cases:
+        capsys.readouterr()
+        assert main(["measure", str(path), *args]) == 2, args
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "Traceback" not in err[0], (args, err)
+    assert not any(tmp_path.glob("[abc].fits"))
