@@ -80,3 +80,17 @@ def test_measure_field_bad_input_is_one_line(field, tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "Traceback" not in err[0], (args, err)
     assert not any(tmp_path.glob("[abc].fits"))
+
+
+def test_measure_field_writes_radiolensfit2s_convention(field):
+    path, cat, root = field
+    a, b = root / "g.fits", root / "e.fits"
+    opts = ["--method-options", '{"pixel_window": null}']
+    for out, conv in ((a, "radioshear"), (b, "radiolensfit2")):
+        assert main(["measure", str(path), "--method", "lensfit", "--catalog", str(cat),
+                     "--out", str(out), "--convention", conv, *opts]) == 0
+    g, e = Table.read(a), Table.read(b)
+    np.testing.assert_array_equal(e["e1_lensfit"], g["e1_lensfit"])
+    np.testing.assert_array_equal(e["e2_lensfit"], -g["e2_lensfit"])
+    np.testing.assert_array_equal(e["e2_err_lensfit"], g["e2_err_lensfit"])
+    assert e.meta["ELLCONV"].startswith("RadioLensfit2")

@@ -69,6 +69,10 @@ def add_parsers(sub) -> None:
                    "optional flux_jy with scale_arcsec or hlr_arcsec for seed models): "
                    "measure every source of the field (lensfit) into --out")
     m.add_argument("--out", help="with --catalog: the shape catalogue to write (FITS)")
+    m.add_argument("--convention", choices=("radioshear", "radiolensfit2"),
+                   default="radioshear",
+                   help="with --catalog: ellipticity convention of the output (radioshear's "
+                        "g, or RadioLensfit2's e = (g1, -g2)); stated in its header")
     m.add_argument("--sigma", choices=("column", "radiometer", "scatter"), default="column",
                    help="where each visibility's noise comes from: the SIGMA/WEIGHT columns "
                         "(default), the radiometer equation, or the data's scatter (for an "
@@ -175,7 +179,7 @@ def _measure_field(a, method) -> int:
     out = write_shape_catalogue(a.out, ra_rad=cat["ra_rad"], dec_rad=cat["dec_rad"],
                                 results={a.method: res},
                                 meta={"ms": str(a.ms), "sigma": a.sigma,
-                                      "seeded": bool(seeds)})
+                                      "seeded": bool(seeds)}, convention=a.convention)
     n_bad = sum(1 for r in res if r.flag)
     print(f"measured {len(res)} sources ({n_bad} flagged) of {a.ms} with {a.method}: "
           f"wrote {out}")

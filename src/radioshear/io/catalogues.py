@@ -8,9 +8,10 @@ exponential scale length α) or ``hlr_arcsec`` (α = hlr / 1.678): the round see
 Output (:func:`write_shape_catalogue`): a FITS table with ``ra_deg``, ``dec_deg``,
 ``flux_jy`` (the method's fitted flux) and, per method, ``e1_<m>``, ``e2_<m>``,
 ``e1_err_<m>``, ``e2_err_<m>``, ``flag_<m>`` (0 = good).  The header states the
-ellipticity convention (``ELLCONV``): radioshear's g, the reduced shear of GalSim's
-``Shear(g1, g2)``, angles from +x (West) towards +y (North) (:mod:`radioshear.conventions`);
-RadioLensfit2's e is ``(g1, -g2)``.
+ellipticity convention (``ELLCONV``): by default radioshear's g, the reduced shear of
+GalSim's ``Shear(g1, g2)``, angles from +x (West) towards +y (North)
+(:mod:`radioshear.conventions`); on request RadioLensfit2's e = ``(g1, -g2)`` (angles from
+l, East, towards m, North).
 """
 
 from __future__ import annotations
@@ -21,10 +22,15 @@ import numpy as np
 
 from ..errors import DataError
 
-__all__ = ["read_source_catalogue", "write_shape_catalogue", "ELLIPTICITY_CONVENTION"]
+__all__ = ["read_source_catalogue", "write_shape_catalogue", "ELLIPTICITY_CONVENTION",
+           "CONVENTIONS"]
 
-#: The header's ``ELLCONV`` (one FITS card: ≤ 68 characters).
-ELLIPTICITY_CONVENTION = "g, reduced shear; angle from +x West to +y North; RL2 e=(g1,-g2)"
+#: The header's ``ELLCONV`` per output convention (one FITS card: ≤ 68 characters).
+CONVENTIONS = {
+    "radioshear": "g, reduced shear; angle from +x West to +y North; RL2 e=(g1,-g2)",
+    "radiolensfit2": "RadioLensfit2 e=(g1,-g2): angle from l East to m North",
+}
+ELLIPTICITY_CONVENTION = CONVENTIONS["radioshear"]
 
 
 def read_source_catalogue(path) -> dict:
@@ -80,7 +86,8 @@ def _finite(t, name: str, path: Path, *, positive: bool = False) -> np.ndarray:
     return v
 
 
-def write_shape_catalogue(path, *, ra_rad, dec_rad, results: dict, meta: dict) -> Path:
+def write_shape_catalogue(path, *, ra_rad, dec_rad, results: dict, meta: dict,
+                          convention: str = "radioshear") -> Path:
     """Write the shape catalogue (module docstring), atomically.
 
     Parameters
@@ -90,10 +97,18 @@ def write_shape_catalogue(path, *, ra_rad, dec_rad, results: dict, meta: dict) -
         Per method name, one result per source (``extra["flux_jy"]`` is the fitted flux).
     meta : dict
         Header keywords (MS path, σ source, ...), besides ``ELLCONV`` and ``METHODS``.
+    convention : {"radioshear", "radiolensfit2"}
+        The ellipticity convention of the ``e1_``, ``e2_`` columns
+        (:func:`radioshear.conventions.g_to_radiolensfit`; errors are the same in both).
     """
     from astropy.table import Table
 
+    from ..conventions import g_to_radiolensfit
+    from ..errors import ConfigError
     from .tables import write_table
+
+    if convention not in CONVENTIONS:
+        raise ConfigError("convention", convention, f"one of {tuple(CONVENTIONS)}")
 
     t = Table()
     t["ra_deg"] = np.rad2deg(np.asarray(ra_rad, float))
@@ -101,12 +116,16 @@ def write_shape_catalogue(path, *, ra_rad, dec_rad, results: dict, meta: dict) -
     first = next(iter(results.values()))
     t["flux_jy"] = [float(r.extra.get("flux_jy", np.nan)) for r in first]
     for name, res in results.items():
-        t[f"e1_{name}"] = [r.e1 for r in res]
-        t[f"e2_{name}"] = [r.e2 for r in res]
+        e1 = np.array([r.e1 for r in res], float)
+        e2 = np.array([r.e2 for r in res], float)
+        if convention == "radiolensfit2":
+            e1, e2 = g_to_radiolensfit(e1, e2)
+        t[f"e1_{name}"] = e1
+        t[f"e2_{name}"] = e2
         t[f"e1_err_{name}"] = [r.e1_err for r in res]
         t[f"e2_err_{name}"] = [r.e2_err for r in res]
         t[f"flag_{name}"] = np.asarray([int(r.flag) for r in res], np.int64)
-    t.meta["ELLCONV"] = ELLIPTICITY_CONVENTION
+    t.meta["ELLCONV"] = CONVENTIONS[convention]
     t.meta["METHODS"] = ",".join(results)
     t.meta.update({k.upper()[:8]: v for k, v in meta.items()})
     return write_table(path, t)
