@@ -94,3 +94,37 @@ def test_measure_field_writes_radiolensfit2s_convention(field):
     np.testing.assert_array_equal(e["e2_lensfit"], -g["e2_lensfit"])
     np.testing.assert_array_equal(e["e2_err_lensfit"], g["e2_err_lensfit"])
     assert e.meta["ELLCONV"].startswith("RadioLensfit2")
+
+
+def test_measure_field_reads_a_radiolensfit2_text_catalogue(field):
+    """RadioLensfit2's `SNR l m flux[µJy] scale[″] e1 e2` lines, in its own convention
+    (e = (g1, -g2), α_RL2 = α sqrt(1 - |g|²)), give the same shapes as the FITS catalogue."""
+    from radioshear.conventions import g_to_radiolensfit, lm_to_radec, scale_to_radiolensfit
+
+    path, cat, root = field
+    lines = []
+    for (flux, alpha, g1, g2), (x, y) in zip(GALS, OFFSETS, strict=True):
+        e1, e2 = g_to_radiolensfit(g1, g2)
+        lines.append(f"30.0 {-x * ARCSEC_TO_RAD:.17g} {y * ARCSEC_TO_RAD:.17g} {flux * 1e6:.17g} "
+                     f"{float(scale_to_radiolensfit(alpha, g1, g2)):.17g} {e1:.17g} {e2:.17g}")
+    text = root / "rl2.txt"
+    text.write_text("\n".join(lines) + "\n")
+    opts = ["--method-options", '{"pixel_window": null}']
+    a, b = root / "from-fits.fits", root / "from-text.fits"
+    assert main(["measure", str(path), "--method", "lensfit", "--catalog", str(cat),
+                 "--out", str(a), *opts]) == 0
+    assert main(["measure", str(path), "--method", "lensfit", "--catalog", str(text),
+                 "--out", str(b), *opts]) == 0
+    fa, fb = Table.read(a), Table.read(b)
+    np.testing.assert_allclose(fb["ra_deg"], fa["ra_deg"], rtol=0, atol=1e-10)
+    np.testing.assert_allclose(fb["dec_deg"], fa["dec_deg"], rtol=0, atol=1e-10)
+    for col in ("e1_lensfit", "e2_lensfit"):  # the seeds agree, so the fits do
+        np.testing.assert_allclose(fb[col], fa[col], atol=1e-6)
+    ra, dec = lm_to_radec(-OFFSETS[0][0] * ARCSEC_TO_RAD, OFFSETS[0][1] * ARCSEC_TO_RAD,
+                          *CENTRE)
+    assert float(ra) == pytest.approx(np.deg2rad(fa["ra_deg"][0]), abs=1e-12)
+    bad = root / "bad.txt"
+    bad.write_text("1 2 3\n")
+    assert main(["measure", str(path), "--method", "lensfit", "--catalog", str(bad),
+                 "--out", str(root / "never.fits")]) == 2
+    assert not (root / "never.fits").exists()

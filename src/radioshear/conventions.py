@@ -105,6 +105,7 @@ __all__ = [
     "mirror_g",
     "d4_g_signs",
     "shear_matrix",
+    "lm_to_radec",
     "g_from_radiolensfit",
     "g_to_radiolensfit",
     "scale_from_radiolensfit",
@@ -371,3 +372,19 @@ def chi_g_area_jacobian(g_modulus):
 
 
 __all__ += ["chi_modulus_from_g", "g_modulus_from_chi", "chi_g_area_jacobian"]
+
+
+def lm_to_radec(l_, m_, ra0_rad: float, dec0_rad: float):
+    """``(ra, dec)`` (radians) of direction cosines ``l`` (East), ``m`` (North) about the
+    phase centre ``(ra0, dec0)``: the inverse of the SIN projection
+    (:func:`radioshear.methods.lensfit.radec_to_lm`).
+
+    Returns
+    -------
+    ra, dec : ndarray, float64 (``ra`` in ``[0, 2π)``)
+    """
+    l_, m_ = np.asarray(l_, dtype=float), np.asarray(m_, dtype=float)
+    n_ = np.sqrt(np.maximum(1.0 - l_ * l_ - m_ * m_, 0.0))
+    dec = np.arcsin(m_ * math.cos(dec0_rad) + n_ * math.sin(dec0_rad))
+    ra = ra0_rad + np.arctan2(l_, n_ * math.cos(dec0_rad) - m_ * math.sin(dec0_rad))
+    return np.mod(ra, 2.0 * math.pi), dec

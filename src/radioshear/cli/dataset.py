@@ -66,8 +66,9 @@ def add_parsers(sub) -> None:
     m.add_argument("--data-column", default="DATA", help="MAIN column to image (DATA)")
     m.add_argument("--field", type=int_arg(0), default=0, help="FIELD_ID (0)")
     m.add_argument("--catalog", help="FITS table of the field's sources (ra_deg, dec_deg; "
-                   "optional flux_jy with scale_arcsec or hlr_arcsec for seed models): "
-                   "measure every source of the field (lensfit) into --out")
+                   "optional flux_jy with scale_arcsec or hlr_arcsec for seed models), or "
+                   "RadioLensfit2's text catalogue (SNR l m flux[uJy] scale[arcsec] [e1 e2]):"
+                   " measure every source of the field (lensfit) into --out")
     m.add_argument("--out", help="with --catalog: the shape catalogue to write (FITS)")
     m.add_argument("--convention", choices=("radioshear", "radiolensfit2"),
                    default="radioshear",
@@ -171,7 +172,9 @@ def _measure_field(a, method) -> int:
     if not isinstance(method, LensFit):
         raise ConfigError("method", a.method, "lensfit with --catalog (the image methods need "
                           "source separation in fields, not yet built)")
-    cat = read_source_catalogue(a.catalog)
+    from ..io.ms import phase_centre
+
+    cat = read_source_catalogue(a.catalog, phase_centre=phase_centre(a.ms, field_id=a.field))
     seeds = {k: cat[k] for k in ("flux_jy", "scale_arcsec") if k in cat}
     res = fit_field_ms(a.ms, np.stack([cat["ra_rad"], cat["dec_rad"]], axis=1),
                        data_column=a.data_column, field_id=a.field, sigma=a.sigma,

@@ -3,7 +3,11 @@
 Input (:func:`read_source_catalogue`): a FITS table, one row per source, with ``ra_deg``
 and ``dec_deg`` (J2000, degrees) and, optionally, ``flux_jy`` with ``scale_arcsec`` (the
 exponential scale length α) or ``hlr_arcsec`` (α = hlr / 1.678): the round seed models of
-:func:`radioshear.methods.lensfit.fit_field`.
+:func:`radioshear.methods.lensfit.fit_field`.  Or RadioLensfit2's text catalogue
+(``read_catalog.c``): one source per line, ``SNR l m flux scale [e1 e2]`` with ``l, m``
+direction cosines about the phase centre (l East, m North), the flux in µJy and its
+scale length α in arcsec; converted here (flux to Jy; positions to (RA, Dec) with the
+MS's phase centre; α to radioshear's, ``α / sqrt(1 - |e|²)``, when e is given).
 
 Output (:func:`write_shape_catalogue`): a FITS table with ``ra_deg``, ``dec_deg``,
 ``flux_jy`` (the method's fitted flux) and, per method, ``e1_<m>``, ``e2_<m>``,
@@ -33,9 +37,12 @@ CONVENTIONS = {
 ELLIPTICITY_CONVENTION = CONVENTIONS["radioshear"]
 
 
-def read_source_catalogue(path) -> dict:
+def read_source_catalogue(path, *, phase_centre=None) -> dict:
     """``ra_rad``, ``dec_rad`` (n,) and, when the table has them, ``flux_jy`` and
     ``scale_arcsec`` (n,) of a source catalogue (module docstring).
+
+    ``phase_centre`` ``(ra, dec)`` (radians) places a RadioLensfit2 text catalogue's
+    ``l, m``; a FITS file is recognised by its first bytes, anything else is read as text.
 
     Raises
     ------
@@ -48,6 +55,8 @@ def read_source_catalogue(path) -> dict:
     from ..constants import EXPONENTIAL_HLR_PER_SCALE
 
     path = Path(path)
+    if path.is_file() and not _is_fits(path):
+        return _radiolensfit2_catalogue(path, phase_centre)
     try:
         t = Table.read(path, format="fits")
     except (OSError, ValueError, TypeError) as exc:
@@ -73,6 +82,32 @@ def read_source_catalogue(path) -> dict:
         out["scale_arcsec"] = scale if size == "scale_arcsec" \
             else scale / EXPONENTIAL_HLR_PER_SCALE
     return out
+
+
+def _is_fits(path: Path) -> bool:
+    with open(path, "rb") as f:
+        return f.read(6) == b"SIMPLE"
+
+
+def _radiolensfit2_catalogue(path: Path, phase_centre) -> dict:
+    """RadioLensfit2's ``SNR l m flux[µJy] scale[″] [e1 e2]`` lines (module docstring)."""
+    from ..conventions import lm_to_radec, scale_from_radiolensfit
+
+    if phase_centre is None:
+        raise DataError(f"{path}: a RadioLensfit2 text catalogue needs the MS's phase centre")
+    try:
+        v = np.loadtxt(path, ndmin=2)
+    except ValueError as exc:
+        raise DataError(f"{path}: not a FITS table nor a RadioLensfit2 text catalogue "
+                        f"(SNR l m flux scale [e1 e2] per line: {exc})") from None
+    if v.shape[0] == 0 or v.shape[1] not in (5, 7) or not np.all(np.isfinite(v)):
+        raise DataError(f"{path}: a RadioLensfit2 catalogue has 5 or 7 finite numbers per "
+                        f"line (SNR l m flux scale [e1 e2]); found {v.shape[1]} per line")
+    if not (np.all(v[:, 3] > 0) and np.all(v[:, 4] > 0)):
+        raise DataError(f"{path}: flux (column 4) and scale (column 5) must be positive")
+    ra, dec = lm_to_radec(v[:, 1], v[:, 2], *phase_centre)
+    scale = v[:, 4] if v.shape[1] == 5 else scale_from_radiolensfit(v[:, 4], v[:, 5], v[:, 6])
+    return {"ra_rad": ra, "dec_rad": dec, "flux_jy": v[:, 3] * 1e-6, "scale_arcsec": scale}
 
 
 def _finite(t, name: str, path: Path, *, positive: bool = False) -> np.ndarray:

@@ -60,8 +60,9 @@ IERS-B table covers the date (no download, no "dubious year" leap-second warning
 """
 
 from .epoch import CORRELATIONS, REFERENCE_EPOCH_UTC, TELESCOPE_NAME, track_middle_mjd_s
-from .read import MeasurementSetVisibilities, read_ms, read_ms_observation
+from .read import MeasurementSetVisibilities, phase_centre, read_ms, read_ms_observation
 from .write import write_ms
 
-__all__ = ["write_ms", "read_ms", "read_ms_observation", "MeasurementSetVisibilities",
+__all__ = ["write_ms", "read_ms", "read_ms_observation", "phase_centre",
+           "MeasurementSetVisibilities",
            "REFERENCE_EPOCH_UTC", "TELESCOPE_NAME", "CORRELATIONS", "track_middle_mjd_s"]

@@ -14,7 +14,7 @@ from ...errors import MeasurementSetError
 from ...observation.record import Observation, Visibilities
 from .epoch import STOKES
 
-__all__ = ["MeasurementSetVisibilities", "read_ms", "read_ms_observation"]
+__all__ = ["phase_centre", "MeasurementSetVisibilities", "read_ms", "read_ms_observation"]
 
 _MAIN_REQUIRED = ("UVW", "ANTENNA1", "ANTENNA2", "TIME", "FLAG", "FIELD_ID", "DATA_DESC_ID")
 _SUBTABLE_COLUMNS = {
@@ -210,6 +210,20 @@ def read_ms(path, *, data_column: str = "DATA", field_id: int = 0, sigma: str = 
     except (RuntimeError, OSError) as exc:
         raise MeasurementSetError(f"{path}: cannot read the Measurement Set ({exc})") from None
     return _stokes_visibilities(cols, path, data_column, int(field_id))
+
+
+def phase_centre(path, *, field_id: int = 0) -> tuple[float, float]:
+    """``(ra, dec)`` in radians of field ``field_id``'s ``PHASE_DIR`` (only the FIELD
+    subtable is read)."""
+    path = Path(path)
+    if not (path / "table.dat").is_file():
+        raise MeasurementSetError(f"{path}: not a Measurement Set (expected a casacore table "
+                                  "directory with a table.dat)")
+    with contextlib.ExitStack() as stack:
+        field = stack.enter_context(_subtable(path, "FIELD"))
+        d = np.asarray(_cell(field, "PHASE_DIR", int(field_id), "FIELD", path),
+                       np.float64).reshape(-1)
+    return float(d[0]) % (2.0 * np.pi), float(d[1])
 
 
 def read_ms_observation(path, *, imaging: ImagingConfig, data_column: str = "DATA",
