@@ -14,6 +14,7 @@ import os
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -21,15 +22,8 @@ from hypothesis import strategies as st
 
 from radioshear.cli import main
 
-TINY = """
-[telescope]
-duration_h = 1.0
-integration_s = 600.0
-hour_angle_start_h = -0.5
-
-[imaging]
-image_size = 64
-"""
+#: The tiny configuration of conftest (1 h track, 64² images) as a TOML file
+TINY = (Path(__file__).parent / "tiny.toml").read_text()
 
 FUZZ = settings(max_examples=25, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture,

@@ -2,20 +2,14 @@
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from radioshear.cli import main
 
-TINY = """
-[telescope]
-duration_h = 1.0
-integration_s = 600.0
-hour_angle_start_h = -0.5
-
-[imaging]
-image_size = 64
-"""
+#: The tiny configuration of conftest (1 h track, 64² images) as a TOML file
+TINY = (Path(__file__).parent / "tiny.toml").read_text()
 
 
 @pytest.fixture(scope="module")

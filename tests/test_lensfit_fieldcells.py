@@ -8,6 +8,7 @@ rows, refusals).
 """
 
 import types
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -196,15 +197,8 @@ def test_vis_path_is_checked():
         ShearRun(out="x", method="lensfit", n_fields=1, per_field=2, vis_path="fast")
 
 
-TINY_TOML = """
-[telescope]
-duration_h = 1.0
-integration_s = 600.0
-hour_angle_start_h = -0.5
-
-[imaging]
-image_size = 64
-"""
+#: The tiny configuration of conftest (1 h track, 64² images) as a TOML file
+TINY_TOML = (Path(__file__).parent / "tiny.toml").read_text()
 
 
 def test_shear_command_runs_lensfit_on_cells_and_refuses_cells_for_image_methods(

@@ -22,15 +22,8 @@ from radioshear.cli import main
 from radioshear.errors import DatasetError
 from radioshear.io.dataset import Dataset, DatasetWriter
 
-TINY = """
-[telescope]
-duration_h = 1.0
-integration_s = 600.0
-hour_angle_start_h = -0.5
-
-[imaging]
-image_size = 64
-"""
+#: The tiny configuration of conftest (1 h track, 64² images) as a TOML file
+TINY = (Path(__file__).parent / "tiny.toml").read_text()
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -16,8 +16,8 @@ from ...constants import SPEED_OF_LIGHT
 from ...errors import ConfigError
 from .params import DEFAULT_PARAMS, LensfitParams
 
-__all__ = ["Cells", "CellLayout", "reduce_visibilities", "reduce_with_layout", "pixel_window",
-           "shear_quadratic_form"]
+__all__ = ["Cells", "CellLayout", "cell_centres", "reduce_visibilities", "reduce_with_layout",
+           "pixel_window", "shear_quadratic_form"]
 
 
 
@@ -221,6 +221,26 @@ class CellLayout:
         return out
 
 
+def cell_centres(idx: np.ndarray, du: float, n0: int, n1: int):
+    """Centres ``(iu du_j, iv du_j)`` (wavelengths) of the cells at dense indices ``idx``
+    of the nested grid (:func:`~.kernels.grid_half_plane`'s layout: level 0 of half-width
+    ``n0``, then levels of half-width ``n1``, each ``[iv, iu + n]`` row-major).
+
+    Returns
+    -------
+    cu, cv : ndarray, shape idx.shape, float64
+    """
+    size0 = (n0 + 1) * (2 * n0 + 1)
+    size1 = (n1 + 1) * (2 * n1 + 1)
+    lev = np.where(idx < size0, 0, 1 + (idx - size0) // size1)
+    local = np.where(idx < size0, idx, (idx - size0) % size1)
+    n = np.where(lev == 0, n0, n1)
+    iv = local // (2 * n + 1)
+    iu = local % (2 * n + 1) - n
+    dul = du / 2.0**lev
+    return iu * dul, iv * dul
+
+
 def reduce_visibilities(vis, *, du: float, l0: float = 0.0, m0: float = 0.0,
                         pixel_rad: float | None = None, k_min: float = 1e3,
                         params: LensfitParams = DEFAULT_PARAMS) -> Cells:
@@ -287,17 +307,12 @@ def reduce_with_layout(vis, *, du: float, l0: float = 0.0, m0: float = 0.0,
         nm1, rotate, acc)
     idx = np.flatnonzero(acc[:, 0] > 0)
     a = acc[idx].T
-    lev = np.where(idx < size0, 0, 1 + (idx - size0) // size1)
-    local = np.where(idx < size0, idx, (idx - size0) % size1)
-    n = np.where(lev == 0, n0, n1)
-    iv = local // (2 * n + 1)
-    iu = local % (2 * n + 1) - n
-    dul = du / 2.0**lev
+    cu, cv = cell_centres(idx, du, n0, n1)
     w = a[0]
     mu = a[4] / w
     mv = a[5] / w
-    u = iu * dul + mu
-    v = iv * dul + mv
+    u = cu + mu
+    v = cv + mv
     cuu = np.maximum(a[6] / w - mu * mu, 0.0)
     cvv = np.maximum(a[7] / w - mv * mv, 0.0)
     cuv = a[8] / w - mu * mv

@@ -21,7 +21,7 @@ import numpy as np
 
 from ...constants import ARCSEC_TO_RAD, SPEED_OF_LIGHT
 from ...errors import ConfigError, DataError
-from .cells import Cells, pixel_window, shear_quadratic_form
+from .cells import Cells, cell_centres, pixel_window, shear_quadratic_form
 
 __all__ = ["SourceModel", "FieldSamples", "ANTENNA_TOL_M"]
 
@@ -285,15 +285,7 @@ def _geometry(idx, ptr, wt, u, v, fold, grid, pixel_rad, method) -> Cells:
     from .field_kernels import cell_geometry
 
     du, n0, n1 = grid
-    size0 = (n0 + 1) * (2 * n0 + 1)
-    size1 = (n1 + 1) * (2 * n1 + 1)
-    lev = np.where(idx < size0, 0, 1 + (idx - size0) // size1)
-    local = np.where(idx < size0, idx, (idx - size0) % size1)
-    n = np.where(lev == 0, n0, n1)
-    iv = local // (2 * n + 1)
-    iu = local % (2 * n + 1) - n
-    dul = du / 2.0**lev
-    cu, cv = iu * dul, iv * dul
+    cu, cv = cell_centres(idx, du, n0, n1)
     a = np.empty((idx.size, 6))
     cell_geometry(ptr, wt, u, v, fold, cu, cv, a)
     w = a[:, 0]

@@ -46,7 +46,9 @@ rotation (< 1e-6 rad for offsets below 1″) is left out.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
+import time
 from math import comb, factorial
 
 import numba
@@ -57,6 +59,8 @@ from ...errors import ConfigError
 from .cells import Cells, reduce_with_layout
 from .kernels import _levels, _locate
 from .params import DEFAULT_PARAMS, LensfitParams
+
+log = logging.getLogger(__name__)
 
 __all__ = ["FieldCells", "CellNoise", "ORDER", "DEFAULT_ORDER", "MOMENT_TERMS"]
 
@@ -133,11 +137,9 @@ def _moments(uvw_m, freq_hz, sigma, du0, eps, nlev, n0, n1, cell_of, cu, cv, out
     return n_used
 
 
-def _weighted(img, lc, mc, a, b):
-    """``img · l^a m^b`` (``l`` along columns, ``m`` along rows)."""
-    if not (a or b):
-        return img
-    return img * (mc[:, None] ** b * lc[None, :] ** a)
+def _monomial(lc, mc, a, b) -> np.ndarray:
+    """``l^a m^b`` on the image grid (``l`` along columns, ``m`` along rows)."""
+    return mc[:, None] ** b * lc[None, :] ** a
 
 
 class FieldCells:
@@ -203,6 +205,8 @@ class FieldCells:
         off = (np.arange(image_size) - image_size // 2) * pixel_scale_rad
         self._l, self._m = -off, off  # l = -x (x West along the column index), m = y
         self._plan = None
+        # the centred monomials, once per pointing (re-grids compute their own)
+        self._centred = {t: _monomial(self._l, self._m, *t) for t in MOMENT_TERMS}
 
     @property
     def n_cells(self) -> int:
@@ -244,13 +248,20 @@ class FieldCells:
         plan = self._nufft()
         n = self.n_cells
         lc, mc = self._l - l0, self._m - m0
+
+        def weighted(t):  # img · l^a m^b
+            if not any(t):
+                return img
+            mono = self._centred.get(t) if not (l0 or m0) else None
+            return img * (_monomial(lc, mc, *t) if mono is None else mono)
+
         terms = list(terms)
         out = {}
         for i in range(0, len(terms), 2):
             pair = terms[i:i + 2]
             grid = np.empty(img.shape, np.complex128)
-            grid.real = _weighted(img, lc, mc, *pair[0])
-            grid.imag = _weighted(img, lc, mc, *pair[1]) if len(pair) == 2 else 0.0
+            grid.real = weighted(pair[0])
+            grid.imag = weighted(pair[1]) if len(pair) == 2 else 0.0
             z = plan.u2nu(grid=grid, forward=True, verbosity=0)
             zp, zm = z[:n], z[n:].conj()
             out[pair[0]] = 0.5 * (zp + zm)
@@ -342,9 +353,6 @@ class CellPath:
         snr : float
             The model's visibility SNR (:meth:`FieldCells.cells`).
         """
-        import logging
-        import time
-
         from ...errors import Flag
         from ..base import ShapeMethod, ShapeResult
 
@@ -356,7 +364,7 @@ class CellPath:
                 cells, t_grid=time.perf_counter() - t0, extras=self.extras,
                 regrid=lambda l0, m0: fc.cells(image, noise, l0=l0, m0=m0)[0]).result
         except Exception as exc:  # noqa: BLE001 - a failed fit is a flagged row
-            logging.getLogger(__name__).debug("lensfit fast path: fit failed: %s", exc)
+            log.debug("lensfit fast path: fit failed: %s", exc)
             return ShapeResult.failed(Flag.MEASUREMENT_FAILED,
                                       seconds=time.perf_counter() - t0), snr
         return ShapeMethod._finish(res, time.perf_counter() - t0), snr
