@@ -20,6 +20,11 @@ CENTRE = (1.0, -0.5)
 
 @pytest.fixture(scope="module")
 def field(tiny_cfg, tiny_coverage, tmp_path_factory):
+    return make_field(tiny_cfg, tiny_coverage, tmp_path_factory.mktemp("field"))
+
+
+def make_field(tiny_cfg, tiny_coverage, root):
+    """``(field.ms, cat.fits, root)``: the three discs written under ``root``."""
     from radioshear.io import ms
 
     inst, c = tiny_coverage
@@ -38,7 +43,6 @@ def field(tiny_cfg, tiny_coverage, tmp_path_factory):
     obs = Observation(source_id=0, dirty=np.zeros((1, 1)), psf=np.zeros((2, 2)),
                       pixel_scale_arcsec=1.0, ra_rad=CENTRE[0], dec_rad=CENTRE[1],
                       noise_rms=0.0, visibilities=Visibilities(**{**vis.__dict__, "vis": data}))
-    root = tmp_path_factory.mktemp("field")
     path = ms.write_ms(root / "field.ms", obs, telescope=tiny_cfg.telescope)
     cat = Table({"ra_deg": np.rad2deg(ra), "dec_deg": np.rad2deg(dec),
                  "flux_jy": [g[0] for g in GALS], "scale_arcsec": [g[1] for g in GALS]})

@@ -85,6 +85,15 @@ def add_parsers(sub) -> None:
     m.add_argument("--out", help="with --catalog or --detect: the shape catalogue to write "
                    "(FITS)")
     _detect_args(m)
+    m.add_argument("--work", help="with --catalog/--detect: work directory of the run's "
+                   "checkpoints; a run started again with the same arguments resumes "
+                   "from it (default: OUT.parts, removed once OUT is written)")
+    m.add_argument("--keep-work", action="store_true",
+                   help="keep the work directory after OUT is written")
+    m.add_argument("--chunk", type=int_arg(1), default=None,
+                   help="with --catalog/--detect: sources per task of the image methods "
+                        "(16)")
+    add_execution(m)
     m.add_argument("--convention", choices=("radioshear", "radiolensfit2"),
                    default="radioshear",
                    help="with --catalog: ellipticity convention of the output (radioshear's "
@@ -194,109 +203,6 @@ def _info(a) -> int:
     return 0
 
 
-def _measure_field(a, method) -> int:
-    """``measure FIELD.ms --catalog CAT --out SHAPES``: every catalogue source of the field,
-    fitted jointly from the MS read once (lensfit's :func:`fit_field_ms`)."""
-    import numpy as np
-
-    from ..errors import ConfigError
-    from ..io.catalogues import read_source_catalogue, write_shape_catalogue
-    from ..methods.lensfit import fit_field_ms
-
-    if a.detect and a.catalog is not None:
-        raise ConfigError("catalog", a.catalog, "either --catalog or --detect, not both")
-    if a.calibration == "self" and "lensfit" not in method:
-        raise ConfigError("calibration", "self", "lensfit among --methods")
-    if (a.catalog is None and not a.detect) or a.out is None:
-        raise ConfigError("out" if a.out is None else "catalog", None,
-                          "--catalog or --detect, and --out, to measure a field")
-    from ..io.ms import phase_centre
-
-    extra, meta = {}, {}
-    if a.detect:
-        cat, extra, meta = _detected(a)
-    else:
-        cat = read_source_catalogue(a.catalog,
-                                    phase_centre=phase_centre(a.ms, field_id=a.field))
-    seeds = {k: cat[k] for k in ("flux_jy", "scale_arcsec") if k in cat}
-    radec = np.stack([cat["ra_rad"], cat["dec_rad"]], axis=1)
-    if set(method) == {"lensfit"} and a.calibration == "none":
-        results = {"lensfit": fit_field_ms(a.ms, radec, data_column=a.data_column,
-                                           field_id=a.field, sigma=a.sigma,
-                                           method=method["lensfit"], extras=False,
-                                           **seeds)}  # the catalogue holds no extras
-    else:
-        results = _measure_sources(a, method, radec, seeds, extra)
-    out = write_shape_catalogue(a.out, ra_rad=cat["ra_rad"], dec_rad=cat["dec_rad"],
-                                results=results,
-                                meta={"ms": str(a.ms), "sigma": a.sigma,
-                                      "seeded": bool(seeds), "separate": a.separation,
-                                      "calib": a.calibration, **meta},
-                                convention=a.convention, extra=extra)
-    for name, res in results.items():
-        n_bad = sum(1 for r in res if r.flag)
-        print(f"measured {len(res)} sources ({n_bad} flagged) of {a.ms} with {name}")
-    print(f"wrote {out}")
-    return 0
-
-
-def _measure_sources(a, methods: dict, radec, seeds: dict, extra: dict) -> dict:
-    """Every method on every source of the MS (read once): lensfit's field fit first, the
-    image methods on their separated data
-    (:func:`radioshear.pipeline.field_sources.measure_field_sources`); lensfit
-    self-calibrated with ``--calibration self`` (its columns into ``extra``)."""
-    import numpy as np
-
-    from ..io.ms import read_ms
-    from ..methods.lensfit import radec_to_lm
-    from ..pipeline.field_sources import measure_field_sources
-
-    cfg = load_config(a.config)
-    ms = read_ms(a.ms, data_column=a.data_column, field_id=a.field, sigma=a.sigma)
-    l_, m_ = radec_to_lm(radec[:, 0], radec[:, 1], ms.ra_rad, ms.dec_rad)
-    lm = np.stack([l_, m_], axis=1)
-    results = measure_field_sources(ms.visibilities, lm, methods, cfg.imaging,
-                                    separation=a.separation, radec=radec, **seeds)
-    if a.calibration == "self":
-        from ..calibration.selfcal import self_calibrate_sources
-
-        rows = self_calibrate_sources(ms.visibilities, results["lensfit"],
-                                      method=methods["lensfit"],
-                                      image_size=cfg.imaging.image_size,
-                                      pixel_scale_arcsec=cfg.imaging.pixel_scale_arcsec)
-        for c in ("r11", "r12", "r21", "r22", "b1", "b2", "cal_flag"):
-            extra[f"{c}_lensfit"] = np.array([r[c] for r in rows])
-    return results
-
-
-def _detected(a) -> tuple[dict, dict, dict]:
-    """``measure --detect``: the detected sources (``ra_rad``, ``dec_rad`` and seeds), their
-    ``det_*`` columns and header keywords (:func:`radioshear.detection.detect_field_ms`)."""
-    import numpy as np
-
-    from ..detection import detect_field_ms, seed_models
-    from ..errors import DataError
-    from ..imaging.field_image import FieldImagingConfig
-
-    imaging = FieldImagingConfig.for_field(a.field_size, pixel_scale_arcsec=a.pixel_scale,
-                                           taper_arcsec=a.taper)
-    field, det = detect_field_ms(a.ms, imaging, thresh_pix=a.thresh_pix,
-                                 thresh_isl=a.thresh_isl, data_column=a.data_column,
-                                 field_id=a.field, sigma=a.sigma, images=a.images,
-                                 overwrite=a.overwrite)
-    if len(det) == 0:
-        raise DataError(f"{a.ms}: PyBDSF detected no source above {a.thresh_pix} rms in the "
-                        f"{a.field_size}′ field (noise {field.noise_rms:.3g} Jy/beam)")
-    cat = {"ra_rad": np.deg2rad(det["ra_deg"]), "dec_rad": np.deg2rad(det["dec_deg"]),
-           **seed_models(det)}
-    extra = {f"det_{c}": det[c] for c in det.colnames}
-    bmaj, bmin, bpa = field.beam_deg
-    meta = {"detect": True, "npix": field.npix, "pixscale": a.pixel_scale,
-            "taper": a.taper, "threshpx": a.thresh_pix, "threshis": a.thresh_isl,
-            "noiserms": field.noise_rms, "bmaj": bmaj, "bmin": bmin, "bpa": bpa}
-    return cat, extra, meta
-
-
 def _read_ms_observation(path, cfg, data_column: str, field_id: int, sigma: str = "column"):
     """The imaged observation of a Measurement Set (:func:`radioshear.io.ms.read_ms`, then
     :func:`radioshear.imaging.image_visibilities`)."""
@@ -317,11 +223,12 @@ def _measure(a) -> int:
     if len(names) != len(set(names)) or not names:
         raise ConfigError("method", a.method, "each method once")
     cfg = load_config(a.config)
-    methods = {}
+    methods, specs = {}, {}
     for name in names:
         opts = a.method_options or {}
         if len(names) > 1:  # options keyed by method, as bench takes them
             opts = opts.get(name, {}) if isinstance(opts.get(name, {}), dict) else {}
+        specs[name] = dict(opts)
         try:
             methods[name] = get_method(name, **opts)
         except ConfigError:
@@ -331,9 +238,10 @@ def _measure(a) -> int:
                               f"options {name!r} accepts ({exc})") from None
     if a.catalog is not None or a.out is not None or a.detect:
         from ..pipeline.threads import pinned_threads
+        from .measure_field import measure_field
 
         with pinned_threads():  # detections and fits independent of the machine's cores
-            return _measure_field(a, methods)
+            return measure_field(a, methods, specs)
     if len(names) > 1:
         raise ConfigError("method", a.method, "one method without --catalog or --detect")
     method = methods[names[0]]

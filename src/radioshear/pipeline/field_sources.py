@@ -29,8 +29,8 @@ import numpy as np
 
 from ..errors import ConfigError, DataError
 
-__all__ = ["SEPARATIONS", "exponential_models", "source_observations", "measure_sources",
-           "measure_field_sources"]
+__all__ = ["SEPARATIONS", "exponential_models", "subtracted", "source_observations",
+           "measure_sources", "measure_field_sources"]
 
 #: How a source is separated from its neighbours (module docstring).
 SEPARATIONS = ("none", "subtract")
@@ -86,8 +86,20 @@ def _check(vis, lm, separation, model_of):
     return lm
 
 
+def subtracted(vis, n: int, model_of):
+    """``V - Σ_k M_k``: the field's visibilities with the models of its ``n`` sources
+    subtracted (``model_of(k)`` None subtracts nothing for ``k``)."""
+    base = vis.vis.copy()
+    for k in range(n):
+        m = model_of(k)
+        if m is not None:
+            base -= m
+    return base
+
+
 def source_observations(vis, lm, cfg, *, separation: str = "none", model_of=None,
-                        radec=None, nthreads: int = 1):
+                        radec=None, nthreads: int = 1, indices=None, base=None,
+                        imager=None):
     """Yield ``(k, Observation)`` for every source of a field (module docstring).
 
     Parameters
@@ -103,25 +115,34 @@ def source_observations(vis, lm, cfg, *, separation: str = "none", model_of=None
     radec : array_like, shape (n, 2), optional
         (RA, Dec) of the sources, radians, recorded in the observations.
     nthreads : int
+    indices : sequence of int, optional
+        Only these sources, in this order (default: all).
+    base : ndarray, shape (nrow, nchan), optional
+        With ``"subtract"``: :func:`subtracted` of all ``n`` sources, when the caller has
+        it (it is computed here otherwise).
+    imager : PointingImager, optional
+        The field's imager, when the caller has it (made here otherwise).
     """
     from ..imaging.imager import PointingImager
     from ..imaging.shift import phase_shift
 
     lm = _check(vis, lm, separation, model_of)
-    imager = PointingImager(vis.uvw_m, vis.freq_hz, vis.sigma, cfg, flag=vis.flag,
-                            nthreads=nthreads)
-    base = vis.vis
-    if separation == "subtract":
-        base = vis.vis.copy()
-        for k in range(len(lm)):
-            m = model_of(k)
-            if m is not None:
-                base -= m
-    for k, (l0, m0) in enumerate(lm):
+    if imager is None:
+        imager = PointingImager(vis.uvw_m, vis.freq_hz, vis.sigma, cfg, flag=vis.flag,
+                                nthreads=nthreads)
+    if separation != "subtract":
+        base = vis.vis
+    elif base is None:
+        base = subtracted(vis, len(lm), model_of)
+    elif base.shape != vis.vis.shape:
+        raise DataError(f"base has shape {base.shape}, expected the field's "
+                        f"{vis.vis.shape}")
+    for k in (range(len(lm)) if indices is None else indices):
+        l0, m0 = lm[k]
         data = base
         if separation == "subtract":
             own = model_of(k)
-            data = base + own if own is not None else base
+            data = base + own if own is not None else np.array(base)
         shifted = phase_shift(vis.uvw_m, vis.freq_hz, data, float(l0), float(m0))
         if vis.flag is not None:
             shifted[vis.flag] = 0.0
