@@ -92,9 +92,9 @@ def test_measure_field_bad_input_is_one_line(field, tmp_path, capsys):
 
 def test_measure_field_writes_radiolensfit2s_convention(field):
     path, cat, root = field
-    a, b = root / "g.fits", root / "e.fits"
+    a, b, c = root / "g.fits", root / "e.fits", root / "c.fits"
     opts = ["--method-options", '{"pixel_window": null}']
-    for out, conv in ((a, "radioshear"), (b, "radiolensfit2")):
+    for out, conv in ((a, "radioshear"), (b, "radiolensfit2"), (c, "radec")):
         assert main(["measure", str(path), "--method", "lensfit", "--catalog", str(cat),
                      "--out", str(out), "--convention", conv, *opts]) == 0
     g, e = Table.read(a), Table.read(b)
@@ -102,6 +102,10 @@ def test_measure_field_writes_radiolensfit2s_convention(field):
     np.testing.assert_array_equal(e["e2_lensfit"], -g["e2_lensfit"])
     np.testing.assert_array_equal(e["e2_err_lensfit"], g["e2_err_lensfit"])
     assert e.meta["ELLCONV"].startswith("RadioLensfit2")
+    # the celestial frame measures angles from East, as RadioLensfit2 does
+    r = Table.read(c)
+    np.testing.assert_array_equal(r["e2_lensfit"], e["e2_lensfit"])
+    assert "+RA (East)" in r.meta["ELLCONV"]
 
 
 def test_measure_field_reads_a_radiolensfit2_text_catalogue(field):

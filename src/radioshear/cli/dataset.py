@@ -94,10 +94,12 @@ def add_parsers(sub) -> None:
                    help="with --catalog/--detect: sources per task of the image methods "
                         "(16)")
     add_execution(m)
-    m.add_argument("--convention", choices=("radioshear", "radiolensfit2"),
+    m.add_argument("--convention", choices=("radioshear", "radiolensfit2", "radec"),
                    default="radioshear",
-                   help="with --catalog: ellipticity convention of the output (radioshear's "
-                        "g, or RadioLensfit2's e = (g1, -g2)); stated in its header")
+                   help="with --catalog/--detect: ellipticity convention of the output: "
+                        "radioshear's g (angle from West to North), RadioLensfit2's e, or "
+                        "the celestial frame's (angle from +RA to +Dec), both (g1, -g2); "
+                        "stated in its header")
     m.add_argument("--sigma", choices=("column", "radiometer", "scatter"), default="column",
                    help="where each visibility's noise comes from: the SIGMA/WEIGHT columns "
                         "(default), the radiometer equation, or the data's scatter (for an "

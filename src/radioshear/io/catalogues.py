@@ -33,6 +33,7 @@ __all__ = ["read_source_catalogue", "write_shape_catalogue", "ELLIPTICITY_CONVEN
 CONVENTIONS = {
     "radioshear": "g, reduced shear; angle from +x West to +y North; RL2 e=(g1,-g2)",
     "radiolensfit2": "RadioLensfit2 e=(g1,-g2): angle from l East to m North",
+    "radec": "celestial e=(g1,-g2): angle from +RA (East) to +Dec (North)",
 }
 ELLIPTICITY_CONVENTION = CONVENTIONS["radioshear"]
 
@@ -132,7 +133,7 @@ def write_shape_catalogue(path, *, ra_rad, dec_rad, results: dict, meta: dict,
         Per method name, one result per source (``extra["flux_jy"]`` is the fitted flux).
     meta : dict
         Header keywords (MS path, σ source, ...), besides ``ELLCONV`` and ``METHODS``.
-    convention : {"radioshear", "radiolensfit2"}
+    convention : {"radioshear", "radiolensfit2", "radec"}
         The ellipticity convention of the ``e1_``, ``e2_`` columns
         (:func:`radioshear.conventions.g_to_radiolensfit`; errors are the same in both).
     extra : dict of str -> array_like (n,), optional
@@ -155,7 +156,7 @@ def write_shape_catalogue(path, *, ra_rad, dec_rad, results: dict, meta: dict,
     for name, res in results.items():
         e1 = np.array([r.e1 for r in res], float)
         e2 = np.array([r.e2 for r in res], float)
-        if convention == "radiolensfit2":
+        if convention in ("radiolensfit2", "radec"):  # both measure angles from East
             e1, e2 = g_to_radiolensfit(e1, e2)
         t[f"e1_{name}"] = e1
         t[f"e2_{name}"] = e2
