@@ -37,11 +37,19 @@ def _arrays(results):
             for n, res in results.items()}
 
 
-def test_results_table_round_trip():
+def test_results_table_round_trip(tmp_path):
+    """Through a FITS part, as a run stores them: NaN extras come back as NaN, no mask."""
+    import warnings
+
+    from radioshear.io.tables import read_part, write_part
+
     res = [ShapeResult(0.1, -0.2, 0.01, 0.02, weight=3.0, flag=0, seconds=0.5,
                        extra={"flux_jy": 1e-4}),
            ShapeResult(np.nan, np.nan, flag=4, reason="too faint", extra={"size": 2.0})]
-    back = fm.table_results(fm.results_table([7, 9], res))
+    write_part(tmp_path / "p.fits", fm.results_table([7, 9], res), "x")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        back = fm.table_results(read_part(tmp_path / "p.fits", "x", [7, 9]))
     assert back[0].e1 == 0.1 and back[0].weight == 3.0 and back[0].extra["flux_jy"] == 1e-4
     assert np.isnan(back[0].extra["size"])  # missing extras come back as NaN
     assert back[1].flag == 4 and back[1].reason == "too faint" and np.isnan(back[1].e1)

@@ -165,15 +165,21 @@ def table_results(t) -> list:
     """The ShapeResults of a :func:`results_table` (extras that were missing are NaN)."""
     from ..methods.base import ShapeResult
 
-    xs = [c for c in t.colnames if c.startswith("x_")]
-    out = []
-    for row in t:
-        out.append(ShapeResult(
-            e1=float(row["e1"]), e2=float(row["e2"]), e1_err=float(row["e1_err"]),
-            e2_err=float(row["e2_err"]), weight=float(row["weight"]), flag=int(row["flag"]),
-            seconds=float(row["seconds"]), reason=str(row["reason"]).strip(),
-            extra={c[2:]: float(row[c]) for c in xs}))
-    return out
+    def col(name, dtype=float):
+        c = t[name]
+        return np.asarray(c.filled(np.nan) if hasattr(c, "filled") and dtype is float
+                          else c, dtype)
+
+    num = {c: col(c) for c in ("e1", "e2", "e1_err", "e2_err", "weight", "seconds")}
+    flags = col("flag", np.int64)
+    xs = {c[2:]: col(c) for c in t.colnames if c.startswith("x_")}
+    reasons = [str(r).strip() for r in t["reason"]]
+    return [ShapeResult(e1=float(num["e1"][i]), e2=float(num["e2"][i]),
+                        e1_err=float(num["e1_err"][i]), e2_err=float(num["e2_err"][i]),
+                        weight=float(num["weight"][i]), flag=int(flags[i]),
+                        seconds=float(num["seconds"][i]), reason=reasons[i],
+                        extra={k: float(v[i]) for k, v in xs.items()})
+            for i in range(len(t))]
 
 
 def _build(name: str, options: dict):
