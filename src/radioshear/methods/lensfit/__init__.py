@@ -23,7 +23,7 @@ Modules
 :mod:`.field`, :mod:`.field_samples`, :mod:`.field_reference`
     :func:`fit_field`, :func:`fit_field_ms`: several sources of one pointing (the samples
     prepared once, :class:`FieldSamples`); :func:`fit_field_reference`, the old path.
-:mod:`.kernels`, :mod:`.field_kernels`
+:mod:`.kernels`, :mod:`.field_kernels`, :mod:`.field_facets`
     The numba kernels.
 """
 

@@ -4,9 +4,9 @@
 samples sorted by cell, the cells by distance from the uv origin, the residual of the
 field), subtracts a round model of every catalogue source when fluxes and sizes are
 given, and then reduces each source's facet in one pass over the samples that hold its
-signal; :func:`fit_field_ms` does the same on a
-Measurement Set read once.  :func:`~.field_reference.fit_field_reference` is the old path
-(every visibility re-predicted and re-gridded per source), kept as the reference.
+signal (overlapping groups fitted jointly with ``separation="joint"``, :mod:`~.groups`);
+:func:`fit_field_ms` does the same on a Measurement Set read once.  The old path
+(:func:`~.field_reference.fit_field_reference`) is kept as the reference.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from ...constants import ARCSEC_TO_RAD
 from ...errors import ConfigError
 from ..base import ShapeResult
 from .field_samples import FieldSamples, SourceModel
+from .groups import check_separation
 from .method import LensFit
 from .params import LensfitParams
 
@@ -136,14 +137,31 @@ def _seeds(src: np.ndarray, flux_jy, scale_arcsec) -> list | None:
 #: (:func:`_auto_seeds`): each source's round fit on the residual of all the others.
 AUTO_SEED_SWEEPS = 3
 
+#: The first round fits of :func:`_auto_seeds` use only the cells with ``|k| >
+#: AUTO_SEED_HIGHPASS / d``, ``d`` the distance to the nearest other source.  A
+#: neighbour at ``d`` enters a source's facet with the phase ``2π k·d``: over an annulus
+#: of radius ``k`` its overlap with the source's model goes as ``J0(2π k d)``, coherent
+#: inside ``k d ≈ 0.4`` (J0's first zero) and below 0.22 in amplitude, oscillating, beyond
+#: ``k d = 1``.  The SKA-Mid core weights the shortest baselines most, so on every cell
+#: 50 sources 40″ apart inflate each other's first fits 1.5-5× in flux (every scale
+#: length at the scan's top); beyond ``1/d`` they are within 0.8-2.2× (issue 16), which
+#: the sweeps then settle (chosen on a validation field, seed 41:
+#: ``benchmarks/results/field40``).
+AUTO_SEED_HIGHPASS = 1.0
 
-def _round_fit(field: FieldSamples, l0: float, m0: float, own, method: LensFit):
+
+def _round_fit(field: FieldSamples, l0: float, m0: float, own, method: LensFit,
+               k_cut: float = 0.0):
     """The round model (profile-likelihood flux and scale length, :func:`~.fit.
     initial_guess`) of the source at ``(l0, m0)`` on its facet of the residual plus
-    ``own``; None where none is found."""
+    ``own``, on the cells with ``|k| > k_cut`` (wavelengths); None where none is found."""
     from .fit import initial_guess
 
-    p = initial_guess(field.cells(l0, m0, own), params=method.params)
+    cells = field.cells(l0, m0, own)
+    if k_cut > 0.0:
+        keep = np.hypot(cells.u, cells.v) > k_cut
+        cells = cells.subset(keep, np.ones(cells.au.size, bool))
+    p = initial_guess(cells, params=method.params) if cells.n_cells else None
     if p is None or not (np.all(np.isfinite(p[:2])) and p[0] > 0):
         return None
     return SourceModel(float(p[0]), float(p[1]), 0.0, 0.0, l0, m0)
@@ -152,13 +170,19 @@ def _round_fit(field: FieldSamples, l0: float, m0: float, own, method: LensFit):
 def _auto_seeds(field: FieldSamples, src: np.ndarray, method: LensFit) -> list:
     """Round seed models found from the data, without a catalogue's fluxes and sizes.
 
-    First each source's round fit on its facet of the unsubtracted field (all before any
-    is subtracted: a neighbour inside the facet inflates it, but no source is swallowed
-    by whichever is fitted first); then :data:`AUTO_SEED_SWEEPS` Gauss-Seidel sweeps, each
-    source refitted round on the residual of all the others' current seeds.  The field's
-    residual is left as it was (the seeds are added back)."""
+    First each source's round fit on its facet of the unsubtracted field, on the cells
+    beyond :data:`AUTO_SEED_HIGHPASS` over its nearest neighbour's distance (all before
+    any is subtracted, so no source is swallowed by whichever is fitted first; the short
+    baselines, where every neighbour adds coherently, left out); then
+    :data:`AUTO_SEED_SWEEPS` Gauss-Seidel sweeps, each source refitted round on the
+    residual of all the others' current seeds.  The field's residual is left as it was
+    (the seeds are added back)."""
+    from .groups import nearest_neighbour
+
     pos = [(float(l0), float(m0)) for l0, m0 in src]
-    seeds = [_round_fit(field, l0, m0, None, method) for l0, m0 in pos]
+    k_cut = AUTO_SEED_HIGHPASS / nearest_neighbour(src)
+    seeds = [_round_fit(field, l0, m0, None, method, float(k)) for (l0, m0), k
+             in zip(pos, k_cut, strict=True)]
     have = [m for m in seeds if m is not None]
     field.add(have, [-1.0] * len(have))
     for _ in range(AUTO_SEED_SWEEPS):
@@ -182,8 +206,8 @@ def _pixel(method: LensFit) -> float | None:
 def fit_field(vis, sources, *, phase_centre=None, method: LensFit | None = None,
               n_iter: int | None = None, params: LensfitParams | dict | None = None,
               flux_jy=None, scale_arcsec=None, auto_seed: bool = True,
-              extras: bool = True) -> list[ShapeResult]:
-    """Fit several well-separated sources of one pointing, each on its own facet.
+              extras: bool = True, separation: str = "subtract") -> list[ShapeResult]:
+    """Fit several sources of one pointing, each on its own facet.
 
     RadioLensfit's faceting (Rivi et al. 2019).  The pointing is prepared once
     (:class:`~.field_samples.FieldSamples`); with a catalogue (``flux_jy`` and
@@ -233,6 +257,14 @@ def fit_field(vis, sources, *, phase_centre=None, method: LensFit | None = None,
     extras : bool
         False: skip what only fills ``extra`` (:meth:`LensFit.fit_cells`: the posterior,
         with the ML estimator); e1, e2, errors, weight and flag are the same.
+    separation : {"subtract", "facet", "joint"}
+        How sources are told apart. ``"subtract"`` (default): the neighbour subtraction
+        above.  ``"facet"``: RadioLensfit2's baseline, each source fitted once on its facet
+        of the data with no model subtracted (no seeds, no sweeps).  ``"joint"``: as
+        ``"subtract"``, then every group of overlapping sources
+        (:func:`~.groups.overlap_groups`) fitted jointly in the visibility domain
+        (:func:`~.groups.refit_group`); its members report the joint ML shape and its
+        marginal errors (``extra["group_size"]``).
 
     Returns
     -------
@@ -244,16 +276,17 @@ def fit_field(vis, sources, *, phase_centre=None, method: LensFit | None = None,
     ------
     ConfigError
         ``fit_field.sources``, ``.method``, ``.params``, ``.n_iter``, ``.flux_jy``,
-        ``.scale_arcsec``: not valid.
+        ``.scale_arcsec``, ``.separation``: not valid.
     DataError
         The visibility arrays do not match, or none is usable.
     """
     src, method = field_inputs(sources, phase_centre, method, n_iter, params)
+    check_separation(separation)
     seeds = _seeds(src, flux_jy, scale_arcsec)
     field = FieldSamples.build(vis, method, _pixel(method))
-    if seeds is None and auto_seed:
+    if seeds is None and auto_seed and separation != "facet":
         seeds = _auto_seeds(field, src, method)
-    return _fit_samples(field, src, method, seeds, n_iter, extras)
+    return _fit_samples(field, src, method, seeds, n_iter, extras, separation)
 
 
 def fit_field_ms(path, sources, *, data_column: str = "DATA", field_id: int = 0,
@@ -261,7 +294,7 @@ def fit_field_ms(path, sources, *, data_column: str = "DATA", field_id: int = 0,
                  method: LensFit | None = None, n_iter: int | None = None,
                  params: LensfitParams | dict | None = None, flux_jy=None,
                  scale_arcsec=None, auto_seed: bool = True,
-                 extras: bool = True) -> list[ShapeResult]:
+                 extras: bool = True, separation: str = "subtract") -> list[ShapeResult]:
     """:func:`fit_field` on one field of a Measurement Set, read once.
 
     The MS is read by :func:`radioshear.io.ms.read_ms_lensfit` (only the columns lensfit
@@ -277,7 +310,7 @@ def fit_field_ms(path, sources, *, data_column: str = "DATA", field_id: int = 0,
     data_column, field_id, sigma
         As :func:`~radioshear.io.ms.read_ms` (``sigma="radiometer"`` or ``"scatter"`` for
         a Measurement Set whose noise column is zero, as RadioLensfit2's simulator writes).
-    method, n_iter, params, flux_jy, scale_arcsec, auto_seed, extras
+    method, n_iter, params, flux_jy, scale_arcsec, auto_seed, extras, separation
         As :func:`fit_field`.
 
     Raises
@@ -290,6 +323,7 @@ def fit_field_ms(path, sources, *, data_column: str = "DATA", field_id: int = 0,
     from ...io.ms import read_ms_lensfit
 
     radec, method = field_inputs(sources, None, method, n_iter, params)
+    check_separation(separation)
     seeds = _seeds(radec, flux_jy, scale_arcsec)  # validated here, placed below
     ms = read_ms_lensfit(path, data_column=data_column, field_id=field_id, sigma=sigma)
     l_, m_ = radec_to_lm(radec[:, 0], radec[:, 1], ms.ra_rad, ms.dec_rad)
@@ -298,15 +332,18 @@ def fit_field_ms(path, sources, *, data_column: str = "DATA", field_id: int = 0,
         seeds = _seeds(src, flux_jy, scale_arcsec)
     field = FieldSamples.build(ms.visibilities, method, _pixel(method))
     del ms  # the samples hold what the fits need
-    if seeds is None and auto_seed:
+    if seeds is None and auto_seed and separation != "facet":
         seeds = _auto_seeds(field, src, method)
-    return _fit_samples(field, src, method, seeds, n_iter, extras)
+    return _fit_samples(field, src, method, seeds, n_iter, extras, separation)
 
 
 def _fit_samples(field: FieldSamples, src: np.ndarray, method: LensFit, seeds,
-                 n_iter: int | None, extras: bool = True) -> list[ShapeResult]:
+                 n_iter: int | None, extras: bool = True,
+                 separation: str = "subtract") -> list[ShapeResult]:
     """The sweeps of :func:`fit_field` over a prepared field (its docstring)."""
     n = len(src)
+    if separation == "facet":  # the data as they are, each source once
+        seeds, n_iter = None, 1
     models: list = list(seeds) if seeds is not None else [None] * n
     field.add([m for m in models if m is not None], [-1.0] * sum(m is not None for m in models))
     n_iter = 3 if n_iter is None else n_iter
@@ -324,6 +361,11 @@ def _fit_samples(field: FieldSamples, src: np.ndarray, method: LensFit, seeds,
             spent[j] += time.perf_counter() - t0
         if moved < method.params.field_tol:
             break
+    joint = {}
+    if separation == "joint":
+        from .groups import joint_models
+
+        joint = joint_models(field, method, src, models, fitted)
     fits = []
     for j in range(n):  # the full fits, on the models of the last sweep (Jacobi)
         t0 = time.perf_counter()
@@ -331,6 +373,10 @@ def _fit_samples(field: FieldSamples, src: np.ndarray, method: LensFit, seeds,
                        extras)
         spent[j] += time.perf_counter() - t0
         fits.append(dataclasses.replace(fr.result, seconds=float(spent[j])))
+    if joint:
+        from .groups import joint_fits
+
+        fits = joint_fits(fits, joint, method)
     return fits
 
 

@@ -18,7 +18,7 @@ likelihood surface by less than that, as the posterior's pruning
 
 Memory: 33 bytes per usable sample (1.85M: 61 MB), plus 12 of work space; no copy per
 source.  The residual is single precision (as a Measurement Set's DATA; its rounding is
-1e-7 of the noise of a visibility), uvw single (wavelengths; :mod:`~.field_kernels`),
+1e-7 of the noise of a visibility), uvw fixed-point (:mod:`~.field_facets`),
 the sums double.
 """
 
@@ -100,7 +100,7 @@ class FieldSamples:
     wt : ndarray, shape (nsamp,), float32
         ``1/σ²``, Jy⁻².
     iuvw : ndarray, shape (3, nsamp), int32
-        Raw uvw in steps of ``q`` (:mod:`~.field_kernels`).
+        Raw uvw in steps of ``q`` (:mod:`~.field_facets`).
     q : ndarray, shape (3,), float64
         Wavelengths per step of u, v, w.
     fold : ndarray, shape (nsamp,), bool
@@ -214,7 +214,8 @@ class FieldSamples:
         within-cell scatter of those cells plus ``Σ w |resid|²`` of the samples left out
         (their χ² without a model), so ``χ² + scatter`` stays the raw χ² of every sample.
         """
-        from .field_kernels import energy_tail, grid_sorted, rotate_samples, sum_cells
+        from .field_facets import grid_sorted, rotate_samples, sum_cells
+        from .field_kernels import energy_tail
 
         k = self.n_cells if n_cell is None else int(min(max(n_cell, 1), self.n_cells))
         n = int(self.ptr[k])
@@ -252,7 +253,7 @@ class FieldSamples:
 
     def add(self, models, signs) -> None:
         """``resid += Σ sign_j models_j``, each on its :meth:`signal_cells`, in one pass."""
-        from .field_kernels import add_models, swap_model
+        from .field_facets import add_models, swap_model
 
         if not models:
             return
