@@ -28,7 +28,15 @@ Run (the figures in RESULTS.md were made so)::
 
     nice -n 5 taskset -c 0 .venv/bin/python benchmarks/bench_field_ms.py \\
         [--spacing 80 40] [--n 50] [--seed 14] [--work /tmp/bench-field-ms] [--reference] \\
-        [--sweeps 1 default 6]
+        [--sweeps 1 default 6] [--seeding catalogue|auto] [--separation subtract facet joint]
+        [--pairs]
+
+``--separation`` runs :func:`~radioshear.methods.lensfit.fit_field`'s separations
+(``facet``: RadioLensfit2's, each source on its facet of the data, nothing subtracted;
+``joint``: overlapping groups fitted jointly); ``--pairs`` builds ``n/2`` close pairs
+(:data:`PAIR_SEPARATION_ARCSEC` apart) on the grid instead.  Besides the fits' χ²/N the
+block reports the pull χ²/N of each component, ``mean(((e - truth)/σ_e)²)``: the
+calibration of the reported errors.
 """
 
 from __future__ import annotations
@@ -90,8 +98,15 @@ def lm_to_radec(l_, m_, ra0: float, dec0: float):
     return ra, dec
 
 
-def draw_catalogue(rng: np.random.Generator, n: int, spacing_arcsec: float) -> Truth:
-    """``n`` RadioLensfit2-like exponential discs on a grid about :data:`PHASE_CENTRE`."""
+#: ``--pairs``: the members of a pair are this far apart (arcsec, uniform), at a uniform
+#: position angle, about each grid point.
+PAIR_SEPARATION_ARCSEC = (2.0, 4.0)
+
+
+def draw_catalogue(rng: np.random.Generator, n: int, spacing_arcsec: float,
+                   pairs: bool = False) -> Truth:
+    """``n`` RadioLensfit2-like exponential discs on a grid about :data:`PHASE_CENTRE`
+    (``pairs``: ``n // 2`` pairs :data:`PAIR_SEPARATION_ARCSEC` apart on the grid)."""
     from radioshear.population import draw_galaxy
 
     pop = PopulationConfig(size_preset="radiolensfit")
@@ -102,7 +117,15 @@ def draw_catalogue(rng: np.random.Generator, n: int, spacing_arcsec: float) -> T
         if ALPHA_RANGE_ARCSEC[0] <= alpha <= ALPHA_RANGE_ARCSEC[1]:
             rows.append((g.flux_jy, alpha, g.g1, g.g2))
     flux, alpha, g1, g2 = (np.array(c) for c in zip(*rows, strict=True))
-    xy = grid_offsets(n, spacing_arcsec) * ARCSEC_TO_RAD
+    if pairs:
+        centre = np.repeat(grid_offsets(n // 2, spacing_arcsec), 2, axis=0)
+        sep = rng.uniform(*PAIR_SEPARATION_ARCSEC, n // 2)
+        pa = rng.uniform(0.0, np.pi, n // 2)
+        half = 0.5 * np.stack([sep * np.cos(pa), sep * np.sin(pa)], 1)
+        xy = (centre + np.stack([half, -half], 1).reshape(-1, 2)) * ARCSEC_TO_RAD
+        flux, alpha, g1, g2 = flux[:len(xy)], alpha[:len(xy)], g1[:len(xy)], g2[:len(xy)]
+    else:
+        xy = grid_offsets(n, spacing_arcsec) * ARCSEC_TO_RAD
     ra, dec = lm_to_radec(-xy[:, 0], xy[:, 1], *PHASE_CENTRE)
     return Truth(ra=ra, dec=dec, flux_jy=flux, scale_arcsec=alpha, g1=g1, g2=g2)
 
@@ -130,14 +153,14 @@ def field_visibilities(cfg: SimulationConfig, truth: Truth, rng: np.random.Gener
 
 
 def build_field_ms(path: Path, *, n: int, spacing_arcsec: float, seed: int,
-                   cfg: SimulationConfig | None = None) -> Truth:
+                   cfg: SimulationConfig | None = None, pairs: bool = False) -> Truth:
     """Write the field's MS at ``path`` (replaced) and return its catalogue."""
     from radioshear.io.ms import write_ms
     from radioshear.observation import Observation
 
     cfg = cfg or SimulationConfig()
     rng = np.random.default_rng(seed)
-    truth = draw_catalogue(rng, n, spacing_arcsec)
+    truth = draw_catalogue(rng, n, spacing_arcsec, pairs)
     vis = field_visibilities(cfg, truth, rng)
     obs = Observation(source_id=0, dirty=np.zeros((1, 1)), psf=np.zeros((2, 2)),
                       pixel_scale_arcsec=1.0, ra_rad=PHASE_CENTRE[0], dec_rad=PHASE_CENTRE[1],
@@ -199,14 +222,17 @@ def warm_up(method) -> None:
 
 
 def measure(ms_path: Path, truth_path: Path, n_iter: int | None, reference: bool,
-            seeding: str = "catalogue", posterior: bool = True) -> dict:
+            seeding: str = "catalogue", posterior: bool = True,
+            separation: str = "subtract") -> dict:
     """Read the MS once and fit its field (run in a fresh process: peak RSS is its own).
 
     The stages of :func:`radioshear.methods.lensfit.fit_field_ms`, timed one by one,
     after the process's one-time start-up (imports and :func:`warm_up`, timed apart).
     ``seeding="auto"``: no catalogue fluxes or sizes, the seeds found from the data (their
     time counted in the fit's).  ``posterior=False``: the ML estimate only (lensfit's
-    default estimator; ``both=False`` skips the posterior that only fills ``extra``)."""
+    default estimator; ``both=False`` skips the posterior that only fills ``extra``).
+    ``separation``: as :func:`~radioshear.methods.lensfit.fit_field` (``"facet"``: no
+    seeds, nothing subtracted)."""
     w0, c0 = time.perf_counter(), time.process_time()
     try:  # the lean reader of fit_field_ms (read_ms before it)
         from radioshear.io.ms import read_ms_lensfit as read_ms
@@ -233,13 +259,18 @@ def measure(ms_path: Path, truth_path: Path, n_iter: int | None, reference: bool
     field = FieldSamples.build(ms.visibilities, method)
     del ms
     out["prepare_s"] = time.perf_counter() - w0
-    if seeding == "auto":
+    if separation == "facet":
+        seeds = None
+    elif seeding == "auto":
         from radioshear.methods.lensfit.field import _auto_seeds
 
         seeds = _auto_seeds(field, src, method)
     else:
         seeds = _seeds(src, t["flux_jy"], t["scale_arcsec"])
-    res = _fit_samples(field, src, method, seeds, n_iter)
+    try:
+        res = _fit_samples(field, src, method, seeds, n_iter, separation=separation)
+    except TypeError:  # a tree before fit_field's separation
+        res = _fit_samples(field, src, method, seeds, n_iter)
     n = len(res)
     out.update(fit_s_per_source=(time.perf_counter() - w0) / n,
                fit_cpu_s_per_source=(time.process_time() - c0) / n,
@@ -256,7 +287,11 @@ def measure(ms_path: Path, truth_path: Path, n_iter: int | None, reference: bool
 def _summary(res, t) -> dict:
     e = np.array([[r.e1, r.e2, r.e1_err, r.e2_err] for r in res])
     ok = np.array([r.flag == 0 for r in res])
+    pull = (e[ok, :2] - np.stack([t["g1"][ok], t["g2"][ok]], 1)) / e[ok, 2:4]
     return {"e": e.tolist(), "n_flagged": int((~ok).sum()),
+            "pull_chi2_e1": float(np.mean(pull[:, 0] ** 2)),
+            "pull_chi2_e2": float(np.mean(pull[:, 1] ** 2)),
+            "n_grouped": int(sum("group_size" in r.extra for r in res)),
             "rmse_e1": float(np.sqrt(np.mean((e[ok, 0] - t["g1"][ok]) ** 2))),
             "rmse_e2": float(np.sqrt(np.mean((e[ok, 1] - t["g2"][ok]) ** 2))),
             "chi2_per_dof_median": float(np.median([r.extra.get("chi2_per_dof", np.nan)
@@ -305,11 +340,15 @@ def _markdown(rows: list[dict], argv: list[str]) -> str:
         "catalogue positions, fluxes and sizes handed over; ")
         + "`LensFit(population=\"radiolensfit\", pixel_window=None)` (ML and posterior mean).",
         "",
-        "| spacing | sweeps | start-up s, once (wall, CPU) | read s (wall, CPU) | read peak RSS "
-        "MB | fit s/source (wall, CPU) | total s/source: fit + read share (wall, CPU) | × vs "
-        "RadioLensfit2 5.2-5.7 s | RMSE e1, e2 | max Δe vs ≤ 6 sweeps (σ) | χ²/N | flagged "
-        "| regridded | peak RSS MB |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "χ²/N: the fits' median residual χ² per degree of freedom; pull χ²/N: mean of "
+        "((e - truth)/σ_e)² per component over the unflagged sources (the reported errors' "
+        "calibration); grouped: sources fitted jointly (separation joint).",
+        "",
+        "| spacing | separation | sweeps | start-up s, once (wall, CPU) | read s (wall, CPU) "
+        "| read peak RSS MB | fit s/source (wall, CPU) | total s/source: fit + read share "
+        "(wall, CPU) | × vs RadioLensfit2 5.2-5.7 s | RMSE e1, e2 | max Δe vs ≤ 6 sweeps (σ) "
+        "| χ²/N | pull χ²/N e1, e2 | flagged | grouped | regridded | peak RSS MB |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         s = r["results"]
@@ -317,26 +356,55 @@ def _markdown(rows: list[dict], argv: list[str]) -> str:
         wall = r["fit_s_per_source"] + r["read_s"] / n
         cpu = r["fit_cpu_s_per_source"] + r["read_cpu_s"] / n
         lines.append(
-            f"| {r['spacing']:.0f}″ | {r['sweeps']} | {r['start_s']:.1f}, {r['start_cpu_s']:.1f} "
+            f"| {r['field']} | {r['separation']} | {r['sweeps']} | {r['start_s']:.1f}, "
+            f"{r['start_cpu_s']:.1f} "
             f"| {r['read_s']:.2f}, {r['read_cpu_s']:.2f} "
             f"| {r['rss_read_mb']:.0f} | {r['fit_s_per_source']:.3f}, "
             f"{r['fit_cpu_s_per_source']:.3f} | {wall:.3f}, {cpu:.3f} | "
             f"{RLF2_SECONDS[0] / wall:.0f}-{RLF2_SECONDS[1] / wall:.0f} | "
             f"{s['rmse_e1']:.4f}, {s['rmse_e2']:.4f} | {r['dev_sigma']:.3f} | "
-            f"{s['chi2_per_dof_median']:.4f} | {s['n_flagged']} | {s['n_regridded']} | "
-            f"{r['rss_peak_mb']:.0f} |")
+            f"{s['chi2_per_dof_median']:.4f} | {s['pull_chi2_e1']:.2f}, "
+            f"{s['pull_chi2_e2']:.2f} | {s['n_flagged']} | {s['n_grouped']} | "
+            f"{s['n_regridded']} | {r['rss_peak_mb']:.0f} |")
         if "ref_s_per_source" in r:
             q = r["ref_results"]
             lines.append(
-                f"| {r['spacing']:.0f}″ | old path, 3 passes | | | | "
+                f"| {r['field']} | | old path, 3 passes | | | | "
                 f"{r['ref_s_per_source']:.3f}, {r['ref_cpu_s_per_source']:.3f} | | "
                 f"{RLF2_SECONDS[0] / r['ref_s_per_source']:.1f}-"
                 f"{RLF2_SECONDS[1] / r['ref_s_per_source']:.1f} | "
                 f"{q['rmse_e1']:.4f}, {q['rmse_e2']:.4f} | {r['ref_dev_sigma']:.3f} | "
-                f"{q['chi2_per_dof_median']:.4f} | {q['n_flagged']} | {q['n_regridded']} | |")
+                f"{q['chi2_per_dof_median']:.4f} | {q['pull_chi2_e1']:.2f}, "
+                f"{q['pull_chi2_e2']:.2f} | {q['n_flagged']} | | {q['n_regridded']} | |")
     lines += ["", f"RadioLensfit2 (issue 14, its own MS, one thread): "
               f"{RLF2_SECONDS[0]}-{RLF2_SECONDS[1]} s per source, {RLF2_RSS_MB} MB."]
     return "\n".join(lines)
+
+
+def _runs(a, ms: Path, truth_path: Path, sep: str) -> list[dict]:
+    """The sweep settings of ``a.sweeps`` on one field and separation, each in a fresh
+    process; each compared with six sweeps' shapes when ``"6"`` is among them."""
+    load = os.getloadavg()[0]
+    tag = (", auto seeds" if a.seeding == "auto" else "") + \
+        (", ML only" if a.estimate == "ml" else "")
+    common = [a.seeding, a.estimate, sep]
+    runs = []
+    for sweeps in a.sweeps:
+        if sweeps == "default":
+            runs.append(("≤ 3 (default)" + tag, _child(
+                [str(ms), str(truth_path), "None", "1" if a.reference else "0", *common])))
+        elif sweeps == "1":
+            runs.append(("1" + tag, _child([str(ms), str(truth_path), "1", "0", *common])))
+    six = None
+    if "6" in a.sweeps or a.reference:
+        six = _child([str(ms), str(truth_path), "6", "0", *common])
+        runs.append(("≤ 6" + tag, six))
+    for sweeps, r in runs:
+        r.update(sweeps=sweeps, load=load, dev_sigma=_max_dev(r["results"], six["results"])
+                 if six else float("nan"))
+        if "ref_results" in r:
+            r["ref_dev_sigma"] = _max_dev(r["ref_results"], six["results"])
+    return [r for _, r in runs]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -351,7 +419,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reference", action="store_true", help="also time the old path")
     p.add_argument("--sweeps", nargs="+", default=["1", "default", "6"],
                    choices=["1", "default", "6"],
-                   help="which sweep settings to time (six sweeps always run: the reference)")
+                   help="which sweep settings to time (with 6, or --reference, every other "
+                        "setting's shapes are compared with six sweeps')")
     p.add_argument("--rebuild", action="store_true",
                    help="rebuild the MS even when --work holds one of the same n and seed")
     p.add_argument("--seeding", choices=["catalogue", "auto"], default="catalogue",
@@ -360,58 +429,52 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--estimate", choices=["both", "ml"], default="both",
                    help="both: the ML fit and the posterior (RadioLensfit2 computes its "
                         "posterior mean); ml: the ML estimate only")
-    p.add_argument("--measure", nargs=6,
-                   metavar=("MS", "TRUTH", "N_ITER", "REF", "SEEDING", "ESTIMATE"),
+    p.add_argument("--separation", nargs="+", default=["subtract"],
+                   choices=["subtract", "facet", "joint"],
+                   help="fit_field's separation (each timed apart): subtract (neighbour "
+                        "subtraction, the default), facet (RadioLensfit2's: nothing "
+                        "subtracted), joint (overlapping groups fitted jointly)")
+    p.add_argument("--pairs", action="store_true",
+                   help="n/2 close pairs (2-4″ apart) on the grid instead of n single sources")
+    p.add_argument("--measure", nargs=7,
+                   metavar=("MS", "TRUTH", "N_ITER", "REF", "SEEDING", "ESTIMATE", "SEP"),
                    help=argparse.SUPPRESS)
-    p.add_argument("--build", nargs=5, metavar=("MS", "TRUTH", "N", "SPACING", "SEED"),
+    p.add_argument("--build", nargs=6, metavar=("MS", "TRUTH", "N", "SPACING", "SEED", "PAIRS"),
                    help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.build:
-        ms, truth_path, n, spacing, seed = a.build
+        ms, truth_path, n, spacing, seed, pairs = a.build
         truth = build_field_ms(Path(ms), n=int(n), spacing_arcsec=float(spacing),
-                               seed=int(seed))
+                               seed=int(seed), pairs=pairs == "1")
         np.savez(truth_path, **dataclasses.asdict(truth))
         print(json.dumps({"built": ms}))
         return 0
     if a.measure:
-        ms, truth, n_iter, ref, seeding, estimate = a.measure
+        ms, truth, n_iter, ref, seeding, estimate, sep = a.measure
         out = measure(Path(ms), Path(truth), None if n_iter == "None" else int(n_iter),
-                      ref == "1", seeding, estimate == "both")
+                      ref == "1", seeding, estimate == "both", sep)
         print(json.dumps(out))
         return 0
     a.work.mkdir(parents=True, exist_ok=True)
     rows = []
     for spacing in a.spacing:
-        ms = a.work / f"field-{spacing:g}.ms"
-        truth_path = a.work / f"field-{spacing:g}-truth.npz"
-        stamp = a.work / f"field-{spacing:g}.json"
-        key = json.dumps({"n": a.n, "seed": a.seed, "spacing": spacing})
+        name = f"field-{spacing:g}" + ("-pairs" if a.pairs else "")
+        ms, truth_path = a.work / f"{name}.ms", a.work / f"{name}-truth.npz"
+        stamp = a.work / f"{name}.json"
+        key = json.dumps({"n": a.n, "seed": a.seed, "spacing": spacing,
+                          **({"pairs": True} if a.pairs else {})})
         if a.rebuild or not (truth_path.is_file() and stamp.is_file()
                              and stamp.read_text() == key):
-            _child([str(ms), str(truth_path), str(a.n), str(spacing), str(a.seed)], "--build")
+            _child([str(ms), str(truth_path), str(a.n), str(spacing), str(a.seed),
+                    "1" if a.pairs else "0"], "--build")
             stamp.write_text(key)
-        load = os.getloadavg()[0]
-        tag = (", auto seeds" if a.seeding == "auto" else "") + \
-            (", ML only" if a.estimate == "ml" else "")
-        runs = []
-        for sweeps in a.sweeps:
-            if sweeps == "default":
-                runs.append(("≤ 3 (default)" + tag, _child(
-                    [str(ms), str(truth_path), "None", "1" if a.reference else "0",
-                     a.seeding, a.estimate])))
-            elif sweeps == "1":
-                runs.append(("1" + tag, _child([str(ms), str(truth_path), "1", "0",
-                                                a.seeding, a.estimate])))
-        six = _child([str(ms), str(truth_path), "6", "0", a.seeding, a.estimate])
-        runs.append(("≤ 6" + tag, six))
-        for sweeps, r in runs:
-            r.update(spacing=spacing, sweeps=sweeps, load=load,
-                     dev_sigma=_max_dev(r["results"], six["results"]))
-            if "ref_results" in r:
-                r["ref_dev_sigma"] = _max_dev(r["ref_results"], six["results"])
-            rows.append(r)
-            print(json.dumps({k: v for k, v in r.items() if "results" not in k}),
-                  file=sys.stderr)
+        for sep in a.separation:
+            for r in _runs(a, ms, truth_path, sep):
+                r.update(spacing=spacing, separation=sep,
+                         field=f"{spacing:.0f}″" + (" pairs" if a.pairs else ""))
+                rows.append(r)
+                print(json.dumps({k: v for k, v in r.items() if "results" not in k}),
+                      file=sys.stderr)
     print(_markdown(rows, argv))
     return 0
 

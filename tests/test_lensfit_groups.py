@@ -59,6 +59,8 @@ def test_overlap_groups_link_friends_of_friends():
     assert overlap_groups(lm, np.full(4, 0.5 * a)) == []  # 5″ > 7.37 × 0.5″
     assert np.allclose(nearest_neighbour(lm) / ARCSEC_TO_RAD, [5, 5, 5, 30])
     assert nearest_neighbour(lm[:1])[0] == np.inf
+    beyond = nearest_neighbour(lm, 6.0 * ARCSEC_TO_RAD) / ARCSEC_TO_RAD
+    assert np.allclose(beyond, [10, 35, 10, 30])  # the overlapping ones passed over
 
 
 def test_joint_fit_of_an_overlapping_pair_beats_subtraction(tiny_coverage, lf):

@@ -138,14 +138,16 @@ def _seeds(src: np.ndarray, flux_jy, scale_arcsec) -> list | None:
 AUTO_SEED_SWEEPS = 3
 
 #: The first round fits of :func:`_auto_seeds` use only the cells with ``|k| >
-#: AUTO_SEED_HIGHPASS / d``, ``d`` the distance to the nearest other source.  A
+#: AUTO_SEED_HIGHPASS / d``, ``d`` the distance to the nearest other source beyond the
+#: footprint of the largest (``groups.GROUP_LINK_ALPHA`` times the size prior's
+#: ``alpha_max``: a closer one overlaps, and a cut at ``1/d`` would leave no signal).  A
 #: neighbour at ``d`` enters a source's facet with the phase ``2π k·d``: over an annulus
 #: of radius ``k`` its overlap with the source's model goes as ``J0(2π k d)``, coherent
-#: inside ``k d ≈ 0.4`` (J0's first zero) and below 0.22 in amplitude, oscillating, beyond
+#: inside ``k d ≈ 0.38`` (J0's first zero) and below 0.3 in amplitude, oscillating, beyond
 #: ``k d = 1``.  The SKA-Mid core weights the shortest baselines most, so on every cell
 #: 50 sources 40″ apart inflate each other's first fits 1.5-5× in flux (every scale
 #: length at the scan's top); beyond ``1/d`` they are within 0.8-2.2× (issue 16), which
-#: the sweeps then settle (chosen on a validation field, seed 41:
+#: the sweeps then settle (chosen on validation fields, seeds 41, 42, 44:
 #: ``benchmarks/results/field40``).
 AUTO_SEED_HIGHPASS = 1.0
 
@@ -171,16 +173,18 @@ def _auto_seeds(field: FieldSamples, src: np.ndarray, method: LensFit) -> list:
     """Round seed models found from the data, without a catalogue's fluxes and sizes.
 
     First each source's round fit on its facet of the unsubtracted field, on the cells
-    beyond :data:`AUTO_SEED_HIGHPASS` over its nearest neighbour's distance (all before
+    beyond :data:`AUTO_SEED_HIGHPASS` over its nearest non-overlapping neighbour's
+    distance (all before
     any is subtracted, so no source is swallowed by whichever is fitted first; the short
     baselines, where every neighbour adds coherently, left out); then
     :data:`AUTO_SEED_SWEEPS` Gauss-Seidel sweeps, each source refitted round on the
     residual of all the others' current seeds.  The field's residual is left as it was
     (the seeds are added back)."""
-    from .groups import nearest_neighbour
+    from .groups import GROUP_LINK_ALPHA, nearest_neighbour
 
     pos = [(float(l0), float(m0)) for l0, m0 in src]
-    k_cut = AUTO_SEED_HIGHPASS / nearest_neighbour(src)
+    k_cut = AUTO_SEED_HIGHPASS / nearest_neighbour(
+        src, GROUP_LINK_ALPHA * method.size.alpha_max_rad)
     seeds = [_round_fit(field, l0, m0, None, method, float(k)) for (l0, m0), k
              in zip(pos, k_cut, strict=True)]
     have = [m for m in seeds if m is not None]

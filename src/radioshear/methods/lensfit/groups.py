@@ -91,24 +91,29 @@ def overlap_groups(lm: np.ndarray, alpha_rad: np.ndarray) -> list[np.ndarray]:
     return [g for g in out if g.size > 1]
 
 
-def nearest_neighbour(src: np.ndarray) -> np.ndarray:
-    """Distance from each source to its nearest other one, radians (inf when alone).
+def nearest_neighbour(src: np.ndarray, beyond: float = 0.0) -> np.ndarray:
+    """Distance from each source to its nearest other one farther than ``beyond``.
 
     Parameters
     ----------
     src : ndarray, shape (nsrc, 2)
         ``(l, m)`` direction cosines.
+    beyond : float
+        Radians; closer neighbours are passed over (0: the nearest of all).
 
     Returns
     -------
     ndarray, shape (nsrc,)
+        Radians; inf where there is none.
     """
-    from scipy.spatial import cKDTree
-
-    if len(src) < 2:
-        return np.full(len(src), np.inf)
-    d, _ = cKDTree(src).query(src, k=2)
-    return d[:, 1]
+    src = np.asarray(src, float)
+    out = np.full(len(src), np.inf)
+    for i in range(len(src)):
+        d = np.hypot(*(src - src[i]).T)
+        d = d[(d > beyond) & (np.arange(len(src)) != i)]
+        if d.size:
+            out[i] = d.min()
+    return out
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -159,12 +164,19 @@ def _bounded(q: np.ndarray, params: LensfitParams) -> np.ndarray:
     return q
 
 
+#: A joint fit may take this many times ``params.lm_max_iter`` iterations: ``6 nmem``
+#: coupled parameters whose valley (one member's flux and size against its
+#: neighbour's) the LM steps follow slowly.
+GROUP_LM_ITER_FACTOR = 4
+
+
 def fit_group_ml(cells: Cells, start: np.ndarray, params: LensfitParams) -> GroupFit:
     """Levenberg-Marquardt on every member's ``(I0, ln α, g1, g2, x, y)`` at once.
 
     :func:`~.fit.fit_ml`'s iteration (Marquardt's diagonal scaling, its λ schedule and
-    bounds, converged when a step's predicted χ² decrease is below ``params.lm_tol``) on
-    the joint normal equations.
+    bounds, converged when a step's predicted χ² decrease is below ``params.lm_tol``, at
+    most :data:`GROUP_LM_ITER_FACTOR` ``params.lm_max_iter`` iterations) on the joint
+    normal equations.
 
     Parameters
     ----------
@@ -180,7 +192,7 @@ def fit_group_ml(cells: Cells, start: np.ndarray, params: LensfitParams) -> Grou
     p = np.array(start, float)
     chi2, jtj, jtr = _equations(cells, p)
     lam, converged, it = LM_LAMBDA_START, False, 0
-    for it in range(1, params.lm_max_iter + 1):  # noqa: B007 - it is reported
+    for it in range(1, GROUP_LM_ITER_FACTOR * params.lm_max_iter + 1):  # noqa: B007
         d = np.sqrt(np.maximum(np.diag(jtj), 1e-300))
         a, rhs = jtj / np.outer(d, d), jtr / d
         step_ok = False
