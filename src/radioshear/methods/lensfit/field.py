@@ -161,8 +161,7 @@ def _round_fit(field: FieldSamples, l0: float, m0: float, own, method: LensFit,
 
     cells = field.cells(l0, m0, own)
     if k_cut > 0.0:
-        keep = np.hypot(cells.u, cells.v) > k_cut
-        cells = cells.subset(keep, np.ones(cells.au.size, bool))
+        cells = cells.subset(np.hypot(cells.u, cells.v) > k_cut, np.ones(cells.au.size, bool))
     p = initial_guess(cells, params=method.params) if cells.n_cells else None
     if p is None or not (np.all(np.isfinite(p[:2])) and p[0] > 0):
         return None
