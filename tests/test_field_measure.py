@@ -128,3 +128,21 @@ def test_two_workers_give_the_same_catalogue(field, tmp_path):
         assert not (tmp_path / f"s{workers}.fits.parts").exists()
     for col in ("e1_lensfit", "e2_lensfit", "e1_moments", "e2_moments", "flag_moments"):
         np.testing.assert_array_equal(outs[0][col], outs[1][col], err_msg=col)
+
+
+def test_lensfit_separation_reaches_the_fit(field, tmp_path):
+    """--lensfit-separation is passed to fit_field: on the three well-separated discs
+    'joint' groups nothing and equals 'subtract'; 'facet' fits the data as they are."""
+    path, cat, _ = field
+    got = {}
+    for sep in ("subtract", "joint", "facet"):
+        out = tmp_path / f"{sep}.fits"
+        assert main(["measure", str(path), "--method", "lensfit", "--catalog", str(cat),
+                     "--out", str(out), "--lensfit-separation", sep, "--no-progress",
+                     "--method-options", '{"pixel_window": null}']) == 0
+        got[sep] = Table.read(out)
+        assert got[sep].meta["LFSEP"] == sep
+    np.testing.assert_allclose(got["joint"]["e1_lensfit"], got["subtract"]["e1_lensfit"],
+                               atol=1e-6)
+    assert np.all(got["facet"]["flag_lensfit"] == 0)
+    assert not np.array_equal(got["facet"]["e1_lensfit"], got["subtract"]["e1_lensfit"])

@@ -69,6 +69,12 @@ def add_parsers(sub) -> None:
                    help="with --catalog/--detect, for the image methods: 'subtract' "
                         "(default) removes every other source's lensfit model from the "
                         "visibilities before imaging each source; 'none' keeps them")
+    m.add_argument("--lensfit-separation", choices=("subtract", "facet", "joint"),
+                   default="subtract",
+                   help="with --catalog/--detect, lensfit's own: 'subtract' (default) "
+                        "fits each source with its neighbours' models subtracted "
+                        "(Gauss-Seidel), 'joint' fits overlapping groups jointly, 'facet' "
+                        "fits each source once on the data as they are")
     m.add_argument("--calibration", choices=("none", "self"), default="none",
                    help="with --catalog/--detect: 'self' self-calibrates lensfit's fits "
                         "on the MS's own coverage and noise (response r11..r22_lensfit and "

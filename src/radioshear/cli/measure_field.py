@@ -39,7 +39,8 @@ def measure_field(a, methods: dict, specs: dict) -> int:
     work = a.work or f"{Path(a.out)}.parts"
     run = FieldMeasureRun(ms=str(a.ms), radec=radec, methods=specs,
                           imaging=load_config(a.config).imaging, work=work,
-                          separation=a.separation, seeds=seeds,
+                          separation=a.separation,
+                          lensfit_separation=a.lensfit_separation, seeds=seeds,
                           data_column=a.data_column, field_id=a.field, sigma=a.sigma,
                           workers=a.workers, scheduler=a.scheduler,
                           progress=not a.no_progress, chunk=a.chunk)
@@ -55,6 +56,7 @@ def measure_field(a, methods: dict, specs: dict) -> int:
                                 results=results,
                                 meta={"ms": str(a.ms), "sigma": a.sigma,
                                       "seeded": bool(seeds), "separate": a.separation,
+                                      "lfsep": a.lensfit_separation,
                                       "calib": a.calibration, **meta},
                                 convention=a.convention, extra=extra)
     for name, res in results.items():

@@ -77,6 +77,8 @@ class FieldMeasureRun:
         The work directory.
     separation : {"none", "subtract"}
         Neighbour separation for the image methods.
+    lensfit_separation : {"subtract", "facet", "joint"}
+        lensfit's (:func:`~radioshear.methods.lensfit.fit_field`).
     seeds : dict
         ``flux_jy`` and ``scale_arcsec`` arrays (n,) of catalogue seeds for lensfit, or {}.
     data_column, field_id, sigma
@@ -95,6 +97,7 @@ class FieldMeasureRun:
     imaging: object
     work: str
     separation: str = "subtract"
+    lensfit_separation: str = "subtract"
     seeds: dict = dataclasses.field(default_factory=dict)
     data_column: str = "DATA"
     field_id: int = 0
@@ -141,6 +144,7 @@ def _manifest(run: FieldMeasureRun) -> dict:
             "ms_identity": ms_identity(run.ms), "data_column": run.data_column,
             "field_id": int(run.field_id), "sigma": run.sigma,
             "methods": to_jsonable(run.methods), "separation": run.separation,
+            "lensfit_separation": run.lensfit_separation,
             "imaging": to_jsonable(dataclasses.asdict(run.imaging)),
             "sources": _digest(run.radec, *seeds), "n_sources": int(len(run.radec))}
 
@@ -264,12 +268,12 @@ def _lensfit_stage(run: FieldMeasureRun, work: Path, ident: str, state: dict) ->
     if not run.image_methods:  # the lean reader: lensfit's columns only
         res = fit_field_ms(run.ms, run.radec, data_column=run.data_column,
                            field_id=run.field_id, sigma=run.sigma, method=method,
-                           extras=False, **run.seeds)
+                           extras=False, separation=run.lensfit_separation, **run.seeds)
     else:
         ms = state["ms"] = _read_vis(run)
         l_, m_ = radec_to_lm(run.radec[:, 0], run.radec[:, 1], ms.ra_rad, ms.dec_rad)
         res = fit_field(ms.visibilities, np.stack([l_, m_], axis=1), method=method,
-                        extras=False, **run.seeds)
+                        extras=False, separation=run.lensfit_separation, **run.seeds)
     write_part(path, results_table(range(n), res), pid)
     return table_results(read_part(path, pid, list(range(n))))
 

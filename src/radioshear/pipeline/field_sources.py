@@ -179,8 +179,8 @@ def measure_sources(vis, lm, methods: dict, cfg, *, separation: str = "none",
 
 
 def measure_field_sources(vis, lm, methods: dict, cfg, *, separation: str = "subtract",
-                          flux_jy=None, scale_arcsec=None, radec=None, progress=None
-                          ) -> dict:
+                          flux_jy=None, scale_arcsec=None, radec=None, progress=None,
+                          lensfit_separation: str = "subtract") -> dict:
     """Every source of a field measured by every method, separated as asked.
 
     lensfit (when asked for, or when ``separation="subtract"`` needs models) fits the
@@ -198,7 +198,11 @@ def measure_field_sources(vis, lm, methods: dict, cfg, *, separation: str = "sub
         methods.
     cfg : ImagingConfig
     separation : {"none", "subtract"}
-        For the image methods (lensfit always fits with its field subtraction).
+        For the image methods.
+    lensfit_separation : {"subtract", "facet", "joint"}
+        lensfit's own (:func:`~radioshear.methods.lensfit.fit_field`'s ``separation``):
+        Gauss-Seidel neighbour subtraction, faceting alone, or overlapping groups fitted
+        jointly.
     flux_jy, scale_arcsec : array_like, shape (n,), optional
         Catalogue seeds for lensfit.
     radec, progress
@@ -223,7 +227,8 @@ def measure_field_sources(vis, lm, methods: dict, cfg, *, separation: str = "sub
             "flux_jy": np.asarray(flux_jy, float), "scale_arcsec": np.asarray(scale_arcsec,
                                                                               float)}
         fits = fit_field(vis, np.asarray(lm, float), method=lf or LensFit(pixel_window=None),
-                         extras=False, **seeds)  # the ML fit and its diagnostics suffice
+                         extras=False, separation=lensfit_separation,
+                         **seeds)  # the ML fit and its diagnostics suffice
     out = {}
     done = {}
     if images:
