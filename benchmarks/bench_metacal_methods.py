@@ -109,8 +109,8 @@ def bias(a) -> None:
            "params": json.loads(a.params),
            "timing": {**timing, "wall_s": time.perf_counter() - t0,
                       "cpu_s_per_image": timing["cpu"] / n_img},
-           "methods": {m: methods_bias(r, n_boot=a.bootstrap, seed=a.seed)
-                       for m, r in rows.items()}}
+           "methods": {m: dict(methods_bias(r, n_boot=a.bootstrap, seed=a.seed),
+                               residual=response_residual(r)) for m, r in rows.items()}}
     _print(doc, f"seed {a.seed}, {a.fields} fields x {a.per_field} galaxies, dec {a.dec}, "
            f"shear_max {a.shear_max}, antithetic {not a.no_antithetic}, options {a.options}, "
            f"params {a.params}")
@@ -120,6 +120,21 @@ def bias(a) -> None:
     if a.out:
         _save(a.out, rows)
         write_json(os.path.join(a.out, "methods.json"), doc)
+
+
+def response_residual(rows: dict) -> list:
+    """Per galaxy pair (a member's ±γ_f images, the same noise): the std over galaxies of
+    ``((e(+γ_f) − e(−γ_f))/2 − R̄ γ_f) / ⟨|γ_f|⟩`` per component, ``R̄`` the mean of the two
+    images' R -- how well one galaxy's metacal response predicts its shear response; σ_M
+    of N galaxies is about this over √N."""
+    o = np.lexsort((-rows["sign"], rows["member"], rows["unit"], rows["field"]))
+    r = {k: np.asarray(v)[o] for k, v in rows.items()}
+    e = np.stack([r["e1"], r["e2"]], axis=1)
+    resp = np.stack([r[c] for c in ("r11", "r12", "r21", "r22")], axis=1).reshape(-1, 2, 2)
+    g = np.stack([r["gamma1"], r["gamma2"]], axis=1)[0::2]
+    res = 0.5 * (e[0::2] - e[1::2]) - np.einsum("nij,nj->ni", 0.5 * (resp[0::2] + resp[1::2]), g)
+    ok = np.isfinite(res).all(axis=1)
+    return [float(v) for v in (res[ok] / np.abs(g[ok]).mean()).std(axis=0)]
 
 
 def _print(doc, head: str) -> None:
@@ -140,6 +155,9 @@ def _print(doc, head: str) -> None:
         r = d["response"]
         print("  response mean r11 r12 r21 r22: " + " ".join(f"{v:+.4f}" for v in r["mean"])
               + "; std " + " ".join(f"{v:.3f}" for v in r["std"]))
+        if "residual" in d:
+            print("  per-galaxy response residual std (of |γ|): "
+                  + " ".join(f"{v:.3f}" for v in d["residual"]))
 
 
 def summary(a) -> None:
@@ -152,7 +170,8 @@ def summary(a) -> None:
         parts = [dict(np.load(os.path.join(d, f"rows_{m}.npz"))) for d in a.rows
                  if os.path.exists(os.path.join(d, f"rows_{m}.npz"))]
         rows = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-        doc["methods"][m] = methods_bias(rows, n_boot=a.bootstrap, seed=a.seed)
+        doc["methods"][m] = dict(methods_bias(rows, n_boot=a.bootstrap, seed=a.seed),
+                                 residual=response_residual(rows))
     _print(doc, f"summary of {' + '.join(a.rows)}")
 
 
