@@ -52,16 +52,21 @@ import numpy as np
 
 from ..constants import ARCSEC_TO_RAD
 from ..errors import ConfigError, DataError, Flag
-from ..imaging.metacal import METACAL_SHEARS, UniformCells, rotate_cells
+from ..imaging.metacal import METACAL_SHEARS, MetacalParams, UniformCells, rotate_cells
 
-__all__ = ["MC_METHODS", "LENSFIT_STAMP", "SUPERCALS_STAMP", "ProductShape", "response_shape",
-           "LensfitOnProduct", "SuperCALSOnProduct", "DeepShapeOnProduct", "make_estimator"]
+__all__ = ["MC_METHODS", "LENSFIT_PRODUCT", "LENSFIT_STAMP", "SUPERCALS_STAMP",
+           "ProductShape", "response_shape", "LensfitOnProduct", "SuperCALSOnProduct", "DeepShapeOnProduct", "make_estimator"]
 
 #: The methods calibrated here.
 MC_METHODS = ("lensfit", "supercals", "deepshape")
 #: Side of the stamp whose DFT gives lensfit's cells, pixels (the product's default
 #: stamp: 9.2″ holds the galaxies convolved with ``T′``; 4× fewer cells than the 128 grid).
 LENSFIT_STAMP = 64
+#: The product lensfit is measured on: the Gaussian taper with ``T(K) = 1e-3`` (PSF σ 0.34″)
+#: -- chosen on the validation seed over 1e-12 (the default, σ 0.68″: too little resolution
+#: left for a deconvolving fit), 1e-5, 1e-2 and the compact taper (docs/calibration.md).
+#: SuperCALS and DeepShape use the default product.
+LENSFIT_PRODUCT = MetacalParams(edge=1e-3)
 #: SuperCALS' measured stamp, pixels (:class:`radioshear.methods.supercals.SuperCALS`).
 SUPERCALS_STAMP = 48
 
