@@ -55,7 +55,8 @@ from ..errors import ConfigError, DataError, Flag
 from ..imaging.metacal import METACAL_SHEARS, MetacalParams, UniformCells, rotate_cells
 
 __all__ = ["MC_METHODS", "LENSFIT_PRODUCT", "LENSFIT_STAMP", "SUPERCALS_STAMP",
-           "ProductShape", "response_shape", "LensfitOnProduct", "SuperCALSOnProduct", "DeepShapeOnProduct", "make_estimator"]
+           "ProductShape", "response_shape", "LensfitOnProduct", "SuperCALSOnProduct",
+           "DeepShapeOnProduct", "make_estimator"]
 
 #: The methods calibrated here.
 MC_METHODS = ("lensfit", "supercals", "deepshape")
