@@ -163,16 +163,25 @@ def _print(doc, head: str) -> None:
 def summary(a) -> None:
     from radioshear.calibration.metacal_methods_fields import methods_bias
 
-    doc = {"methods": {}}
     names = sorted({f[5:-4] for d in a.rows for f in os.listdir(d)
                     if f.startswith("rows_") and f.endswith(".npz")})
+    rows = {}
     for m in names:
         parts = [dict(np.load(os.path.join(d, f"rows_{m}.npz"))) for d in a.rows
                  if os.path.exists(os.path.join(d, f"rows_{m}.npz"))]
-        rows = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-        doc["methods"][m] = dict(methods_bias(rows, n_boot=a.bootstrap, seed=a.seed),
-                                 residual=response_residual(rows))
-    _print(doc, f"summary of {' + '.join(a.rows)}")
+        rows[m] = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    cuts = [("all fields", None)]
+    if a.split is not None:
+        cuts += [(f"fields < {a.split}", True), (f"fields >= {a.split}", False)]
+    for label, low in cuts:
+        doc = {"methods": {}}
+        for m, r in rows.items():
+            sel = np.ones(len(r["field"]), bool) if low is None else \
+                ((r["field"] < a.split) == low)
+            sub = {k: v[sel] for k, v in r.items()}
+            doc["methods"][m] = dict(methods_bias(sub, n_boot=a.bootstrap, seed=a.seed),
+                                     residual=response_residual(sub))
+        _print(doc, f"summary of {' + '.join(a.rows)}, {label}")
 
 
 def _uncalibrated_cpu(name, a, cfg) -> float:
@@ -248,6 +257,8 @@ def main() -> None:
     s.add_argument("--rows", nargs="+", required=True)
     s.add_argument("--seed", type=int, required=True)
     s.add_argument("--bootstrap", type=int, default=1000)
+    s.add_argument("--split", type=int, default=None,
+                   help="also the fields below and from this index on (halves)")
     a = p.parse_args()
     {"bias": bias, "cost": cost, "summary": summary}[a.cmd](a)
 
