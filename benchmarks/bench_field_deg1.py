@@ -72,16 +72,27 @@ def lensfit_stage(a) -> dict:
     from radioshear.io.catalogues import write_shape_catalogue
     from radioshear.methods.lensfit import LensFit, fit_field_ms
 
-    det = Table.read(a.dir / "deg1-det.fits")
-    radec = np.deg2rad(np.stack([det["ra_deg"], det["dec_deg"]], axis=1))
+    if a.positions == "truth":  # every source above the field's cut, positions only
+        cat = Table.read(a.dir / "truth.fits")
+        cat = cat[np.asarray(cat["is_wl"], bool)]
+        seeds = {}
+    else:
+        cat = Table.read(a.dir / "deg1-det.fits")
+        seeds = seed_models(cat)
+    radec = np.deg2rad(np.stack([cat["ra_deg"], cat["dec_deg"]], axis=1))
     t0 = time.perf_counter()
     res = fit_field_ms(a.dir / "field.ms", radec, method=LensFit(pixel_window=None),
-                       extras=False, **seed_models(det))
+                       extras=False, **seeds)
     wall = time.perf_counter() - t0
-    write_shape_catalogue(a.dir / "deg1-shapes.fits", ra_rad=radec[:, 0], dec_rad=radec[:, 1],
-                          results={"lensfit": res}, meta={"bench": "deg1"})
+    write_shape_catalogue(a.dir / _shapes(a), ra_rad=radec[:, 0], dec_rad=radec[:, 1],
+                          results={"lensfit": res}, meta={"bench": "deg1",
+                                                          "position": a.positions})
     return {"wall_s": wall, "n_fit": len(res), "n_flagged": int(sum(r.flag != 0 for r in res)),
             "s_per_source": wall / max(len(res), 1), **_usage()}
+
+
+def _shapes(a) -> str:
+    return "deg1-shapes.fits" if a.positions == "detections" else "deg1-shapes-truth.fits"
 
 
 def report_stage(a) -> dict:
@@ -91,8 +102,10 @@ def report_stage(a) -> dict:
     from radioshear.detection.match import detection_summary
 
     truth = Table.read(a.dir / "truth.fits")
-    det = Table.read(a.dir / "deg1-det.fits")
-    shapes = Table.read(a.dir / "deg1-shapes.fits")
+    shapes = Table.read(a.dir / _shapes(a))
+    det = Table.read(a.dir / "deg1-det.fits") if a.positions == "detections" else shapes
+    if a.positions == "truth":  # measured at the truth positions: every one is "detected"
+        det["flux_err_jy"] = np.full(len(det), 1e-9)
     m = match_to_truth(det["ra_deg"], det["dec_deg"], truth["ra_deg"], truth["dec_deg"],
                        truth_flux_jy=truth["flux_jy"], radius_arcsec=a.radius)
     s = detection_summary(m, truth_flux_jy=truth["flux_jy"], det_flux_jy=det["flux_jy"],
@@ -169,13 +182,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--thresh-pix", type=float, default=5.0)
     p.add_argument("--thresh-isl", type=float, default=3.0)
     p.add_argument("--radius", type=float, default=1.0)
+    p.add_argument("--positions", choices=("detections", "truth"), default="detections",
+                   help="lensfit at the detections (default) or at the truth positions of "
+                        "every source above the field's cut (no seeds)")
     p.add_argument("--child", choices=STAGES, help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.child:
         fn = {"detect": detect_stage, "lensfit": lensfit_stage, "report": report_stage}
         print(json.dumps(fn[a.child](a), default=float))
         return 0
-    rec_path = a.dir / "deg1-bench.json"
+    rec_path = a.dir / f"deg1-bench-{a.positions}.json"
     r = json.loads(rec_path.read_text()) if rec_path.is_file() else {}
     r["load"] = os.getloadavg()[0]
     plain = [x for i, x in enumerate(argv) if x != "--stages"
@@ -185,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
         rec_path.write_text(json.dumps(r, indent=2, default=float))
         print(stage, json.dumps(r[stage], default=float), flush=True)
     md = markdown(r, argv)
-    (a.dir / "deg1-bench.md").write_text(md + "\n")
+    (a.dir / f"deg1-bench-{a.positions}.md").write_text(md + "\n")
     print(md)
     return 0
 
