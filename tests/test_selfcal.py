@@ -205,4 +205,27 @@ def test_shear_run_on_the_metacal_product(tmp_path, tiny_cfg):
     np.testing.assert_array_equal(rows["e1"], rows["e1_raw"])
     with pytest.raises(ConfigError, match="moments"):
         ShearRun(out=tmp_path / "x", method="lensfit", n_fields=1, per_field=2,
+                 calibration="fpfs")  # FPFS is its own estimator
+    with pytest.raises(ConfigError, match="moments"):
+        ShearRun(out=tmp_path / "x", method="ring", n_fields=1, per_field=2,
                  calibration="metacal")
+
+
+@pytest.mark.parametrize("method", ["lensfit", "supercals"])
+def test_shear_run_of_a_method_on_the_metacal_product(tmp_path, tiny_cfg, method):
+    """--method lensfit|supercals --calibration metacal: that method's estimator on the
+    product (calibration.metacal_methods), its response in every row."""
+    from radioshear.pipeline.shear import ShearRun, load_rows, row_columns, run_shear
+
+    run = ShearRun(out=tmp_path / method, method=method, n_fields=2, per_field=2,
+                   protocol="paired-noise", config=tiny_cfg, calibration="metacal",
+                   shear_max=0.02, n_boot=20, plots=False, progress=False, seed=4)
+    doc = run_shear(run)
+    rows = load_rows(run.out, columns=row_columns(run))
+    ok = rows["flag"] == 0
+    assert ok.sum() >= 4 and np.all(np.isfinite(rows["r11"][ok]))  # tiny track: some fail
+    r = np.mean(rows["r11"][ok])
+    # lensfit's e is g (R ≈ 1 where resolved); SuperCALS reports χ, whose R on the tiny
+    # track's barely resolved galaxies is small but positive (≈ 1.7 at full size)
+    assert (0.5 < r < 1.5) if method == "lensfit" else (0.1 < r < 2.5)
+    assert doc["calibration"]["kind"] == "metacal"

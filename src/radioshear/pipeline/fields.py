@@ -241,17 +241,24 @@ def _calibrator(calibration: str, cfg: SimulationConfig):
 
 def measure_field_product(field: int, *, seed: int, cfg: SimulationConfig, per_field: int,
                           ring: int = 2, protocol: str = "pairs", shear_max: float = 0.1,
-                          timing: dict | None = None, calibration: str = "metacal"
-                          ) -> dict[str, np.ndarray]:
+                          timing: dict | None = None, calibration: str = "metacal",
+                          method: str = "moments") -> dict[str, np.ndarray]:
     """A shear field measured on the metacalibration product (``calibration`` in
     :data:`PRODUCT_CALIBRATIONS`), as rows of :data:`ROW_COLUMNS` plus the response
     ``r11 … r22`` (the estimator divides by its mean), ``e1_raw, e2_raw`` and
-    ``sigma_arcsec`` (the adaptive-moment size; NaN for FPFS)."""
+    ``sigma_arcsec`` (the adaptive-moment size; NaN for FPFS).
+
+    ``method`` ``"moments"``: metacal's adaptive moments (or FPFS); ``"lensfit"``,
+    ``"supercals"``, ``"deepshape"`` (metacal only): that method's estimator on the
+    product (:mod:`radioshear.calibration.metacal_methods`; lensfit on its own product,
+    :data:`~radioshear.calibration.metacal_methods.LENSFIT_PRODUCT`)."""
     from ..calibration.anacal import measure_field_anacal
     from ..calibration.fields import measure_field_metacal
 
     kw = dict(seed=seed, cfg=cfg, per_field=per_field, ring=ring, protocol=protocol,
               shear_max=shear_max)
+    if method != "moments":
+        return _measure_field_method_product(field, method, timing, kw)
     if calibration == "metacal":
         rows = measure_field_metacal(field, timing=timing, **kw)
     else:
@@ -262,4 +269,25 @@ def measure_field_product(field: int, *, seed: int, cfg: SimulationConfig, per_f
     out["e1_raw"], out["e2_raw"] = out["e1"].copy(), out["e2"].copy()
     out["sigma_arcsec"] = np.asarray(rows.get("sigma_arcsec", np.full(len(out["e1"]),
                                                                       np.nan)), np.float64)
+    return out
+
+
+def _measure_field_method_product(field: int, method: str, timing, kw) -> dict:
+    """:func:`measure_field_product` for lensfit, SuperCALS or DeepShape."""
+    from ..calibration.metacal_methods import LENSFIT_PRODUCT, MC_METHODS
+    from ..calibration.metacal_methods_fields import measure_field_methods
+    from ..errors import ConfigError
+    from ..imaging.metacal import MetacalParams
+
+    if method not in MC_METHODS:
+        raise ConfigError("method", method, f"'moments' or one of {MC_METHODS} on the "
+                          "metacalibration product")
+    params = LENSFIT_PRODUCT if method == "lensfit" else MetacalParams()
+    rows = measure_field_methods(field, methods=(method,), params=params, timing=timing,
+                                 **kw)[method]
+    out = {k: np.asarray(rows[k], dtype=ROW_COLUMNS[k]) for k in ROW_COLUMNS}
+    for k in ("r11", "r12", "r21", "r22"):
+        out[k] = np.asarray(rows[k], np.float64)
+    out["e1_raw"], out["e2_raw"] = out["e1"].copy(), out["e2"].copy()
+    out["sigma_arcsec"] = np.asarray(rows["size_arcsec"], np.float64)
     return out

@@ -76,11 +76,13 @@ def _check_calibration(run) -> None:
 
     if run.calibration not in CALIBRATIONS:
         raise ConfigError("calibration", run.calibration, f"one of {CALIBRATIONS}")
-    if run.calibration in ("metacal", "fpfs") and run.method != "moments":
+    product_methods = ("moments",) if run.calibration == "fpfs" else \
+        ("moments", "lensfit", "supercals", "deepshape")
+    if run.calibration in ("metacal", "fpfs") and run.method not in product_methods:
         raise ConfigError("calibration", run.calibration,
-                          "method 'moments' (metacal's estimator is adaptive moments on the "
-                          "metacalibration product, FPFS AnaCal's; lensfit, SuperCALS and "
-                          "DeepShape on the product are not built yet)")
+                          f"a method of {product_methods} (the estimators on the "
+                          "metacalibration product: adaptive moments, FPFS AnaCal's, "
+                          "lensfit's fit to its cells, SuperCALS' REGAUSS, DeepShape)")
     if run.calibration == "self" and resolve_vis_path(run.vis_path,
                                                       method_class(run.method)) != "cells":
         raise ConfigError("calibration", run.calibration,

@@ -82,7 +82,8 @@ def shear_shard(run: ShearRun, k: int, fields: list) -> int:
         parts = [measure_field_product(f, seed=run.seed, cfg=run.config,
                                        per_field=run.per_field, ring=run.ring,
                                        protocol=run.protocol, shear_max=run.shear_max,
-                                       timing=timing, calibration=run.calibration)
+                                       timing=timing, calibration=run.calibration,
+                                       method=run.method)
                  for f in fields]
     else:
         parts = [measure_field(f, seed=run.seed, cfg=run.config, method=m,
