@@ -62,7 +62,8 @@ def _fields_task(args):
         parts = [measure_field_anacal(f, seed=a.seed, cfg=cfg, per_field=a.per_field,
                                       dec_deg=a.dec, params=_params(a),
                                       shear_max=a.shear_max,
-                                      antithetic=not a.no_antithetic) for f in fields]
+                                      antithetic=not a.no_antithetic,
+                                      noise_law=a.fpfs_noise) for f in fields]
     else:
         parts = [measure_field_metacal(f, seed=a.seed, cfg=cfg, per_field=a.per_field,
                                        dec_deg=a.dec, params=_params(a),
@@ -96,7 +97,7 @@ def bias(a) -> None:
     doc = metacal_bias(rows, ring=2, protocol="paired-noise", n_boot=a.bootstrap, seed=a.seed)
     n_img = len(rows["e1"])
     doc.update(seed=a.seed, fields=a.fields, per_field=a.per_field, dec_deg=a.dec,
-               shear_max=a.shear_max, estimator=a.estimator,
+               shear_max=a.shear_max, estimator=a.estimator, fpfs_noise=a.fpfs_noise,
                params=json.loads(a.params), antithetic=not a.no_antithetic,
                timing={**timing, "wall_s": wall, "cpu_s_per_image": timing["cpu"] / n_img})
     _report(doc, a, rows)
@@ -121,7 +122,7 @@ def _report(doc, a, rows) -> None:
           f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
     print(f"seed {a.seed}, {a.fields} fields x {a.per_field} galaxies = {n_gal} galaxies "
           f"({doc['n_images']} images, {doc['n_flagged']} flagged), dec {a.dec}, "
-          f"shear_max {a.shear_max}, estimator {a.estimator}, "
+          f"shear_max {a.shear_max}, estimator {a.estimator} (noise {a.fpfs_noise}), "
           f"params {a.params}, antithetic {not a.no_antithetic}")
     for name in ("uncalibrated", "calibrated"):
         b = doc[name]
@@ -351,6 +352,8 @@ def main() -> None:
             s.add_argument("--no-antithetic", action="store_true")
             s.add_argument("--estimator", choices=("metacal", "fpfs"), default="metacal",
                            help="metacal adaptive moments, or AnaCal's FPFS (anacal)")
+            s.add_argument("--fpfs-noise", choices=("rotated", "same"), default="rotated",
+                           help="law of FPFS's noise image (calibration.anacal)")
             s.add_argument("--shear-max", type=float, default=0.02,
                            help="field shears U(-s, s) (0.02: the cubic response at 0.1 is "
                                 "+5e-3, see noisefree)")

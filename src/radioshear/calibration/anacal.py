@@ -21,18 +21,20 @@ import numpy as np
 
 from ..config import SimulationConfig
 from ..constants import DEG_TO_RAD
-from ..errors import Flag
+from ..errors import ConfigError, Flag
 from ..imaging.metacal import DEFAULT_PARAMS, MetacalParams
 from .fields import METACAL_ROW_COLUMNS, field_product
 from .metacal import cells_snr, profile_cells
 
-__all__ = ["FPFS_SIGMA_ARCSEC", "NJY_PER_JY", "fpfs_shape", "measure_field_anacal"]
+__all__ = ["FPFS_SIGMA_ARCSEC", "NJY_PER_JY", "NOISE_LAWS", "fpfs_shape", "measure_field_anacal"]
 
 #: FPFS shapelet kernel σ, arcsec: chosen on the validation seed over 0.9″ (HSC's 0.52″
 #: amplifies the outer cells' noise; the product PSF's σ is 0.68″), docs/calibration.md.
 FPFS_SIGMA_ARCSEC = 1.3
 #: Jy → nJy: FPFS's flux weight ``c0`` is defined on the AB nJy scale (mag zero 31.4).
 NJY_PER_JY = 1e9
+#: Laws of FPFS's noise image (:func:`measure_field_anacal`).
+NOISE_LAWS = ("rotated", "same")
 
 
 def fpfs_shape(image, psf, *, noise_image, noise_variance, pixel_scale_arcsec,
@@ -71,10 +73,19 @@ def measure_field_anacal(field: int, *, seed: int, cfg: SimulationConfig, per_fi
                          ring: int = 2, protocol: str = "paired-noise",
                          shear_max: float = 0.1, dec_deg: float | None = None,
                          params: MetacalParams = DEFAULT_PARAMS, antithetic: bool = True,
-                         sigma_arcsec: float = FPFS_SIGMA_ARCSEC) -> dict[str, np.ndarray]:
+                         sigma_arcsec: float = FPFS_SIGMA_ARCSEC,
+                         noise_law: str = "rotated") -> dict[str, np.ndarray]:
     """:func:`~radioshear.calibration.fields.measure_field_metacal` with FPFS on the
     product image instead of metacal moments (same draws, same noise streams: the second
-    noise realisation is FPFS's noise image; ``antithetic`` negates both)."""
+    noise realisation is FPFS's noise image; ``antithetic`` negates both).
+
+    ``noise_law``: the law of FPFS's noise image, ``"rotated"`` (default, the 90°-rotated
+    cell law ``1/W(R⁻¹k)``: FPFS adds the image's modes unrotated, so the noise in e has
+    the spin-2-free power ``P(k) + P(Rk)``; module docstring) or ``"same"`` (the data's law,
+    as for white noise: it doubles the data noise's spin-2 anisotropy).
+    """
+    if noise_law not in NOISE_LAWS:
+        raise ConfigError("noise_law", noise_law, f"one of {NOISE_LAWS}")
     from ..population import galsim_profile
     from ..simulate import draw_field, field_members, row_values, signs_of
 
@@ -87,7 +98,8 @@ def measure_field_anacal(field: int, *, seed: int, cfg: SimulationConfig, per_fi
     rows = {k: [] for k in METACAL_ROW_COLUMNS}
     for unit, member, g in field_members(draw, cfg, per_field=per_field, ring=ring):
         noise = product.draw_noise(draw.streams["noise"])
-        extra = product.image(product.draw_noise(draw.streams["noise"]), stamp=True)
+        extra = product.image(product.draw_noise(draw.streams["noise"],
+                                                 rotated=noise_law == "rotated"), stamp=True)
         for s in signs_of(protocol):
             t0 = time.perf_counter()
             cells = profile_cells(galsim_profile(g, shear=(s * draw.gamma[0],
