@@ -63,7 +63,8 @@ def _fields_task(args):
                                       dec_deg=a.dec, params=_params(a),
                                       shear_max=a.shear_max,
                                       antithetic=not a.no_antithetic,
-                                      noise_law=a.fpfs_noise) for f in fields]
+                                      noise_law=a.fpfs_noise, stamp=a.fpfs_stamp)
+                 for f in fields]
     else:
         parts = [measure_field_metacal(f, seed=a.seed, cfg=cfg, per_field=a.per_field,
                                        dec_deg=a.dec, params=_params(a),
@@ -98,6 +99,7 @@ def bias(a) -> None:
     n_img = len(rows["e1"])
     doc.update(seed=a.seed, fields=a.fields, per_field=a.per_field, dec_deg=a.dec,
                shear_max=a.shear_max, estimator=a.estimator, fpfs_noise=a.fpfs_noise,
+               fpfs_stamp=a.fpfs_stamp,
                params=json.loads(a.params), antithetic=not a.no_antithetic,
                timing={**timing, "wall_s": wall, "cpu_s_per_image": timing["cpu"] / n_img})
     _report(doc, a, rows)
@@ -122,7 +124,8 @@ def _report(doc, a, rows) -> None:
           f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
     print(f"seed {a.seed}, {a.fields} fields x {a.per_field} galaxies = {n_gal} galaxies "
           f"({doc['n_images']} images, {doc['n_flagged']} flagged), dec {a.dec}, "
-          f"shear_max {a.shear_max}, estimator {a.estimator} (noise {a.fpfs_noise}), "
+          f"shear_max {a.shear_max}, estimator {a.estimator} (FPFS noise "
+          f"{a.fpfs_noise}, stamp {a.fpfs_stamp}), "
           f"params {a.params}, antithetic {not a.no_antithetic}")
     for name in ("uncalibrated", "calibrated"):
         b = doc[name]
@@ -260,7 +263,7 @@ def noisefree(a) -> None:
 def cost(a) -> None:
     """CPU seconds per image of each step, one process: the uncalibrated moments (the
     product image, one HSM), metacal (five images with fixnoise, five HSM), FPFS."""
-    from radioshear.calibration.anacal import fpfs_shape
+    from radioshear.calibration.anacal import FPFS_STAMP, centre_stamp, fpfs_shape
     from radioshear.calibration.fields import field_product
     from radioshear.calibration.metacal import adaptive_shape, metacal_shape, profile_cells
     from radioshear.config import load_config
@@ -273,7 +276,7 @@ def cost(a) -> None:
     n, scale = cfg.imaging.image_size, cfg.imaging.pixel_scale_arcsec
     draw = draw_field(0, seed=a.seed, cfg=cfg, shear_max=0.02)
     product = field_product(cfg, a.dec * DEG_TO_RAD, params)
-    psf, var = product.psf(stamp=True), product.noise_variance()
+    psf, var = centre_stamp(product.psf(), FPFS_STAMP), product.noise_variance()
     rng = np.random.default_rng(a.seed)
     gals = [g for _, _, g in field_members(draw, cfg, per_field=a.per_field, ring=2)]
     cells = [profile_cells(galsim_profile(g, shear=draw.gamma), n=n, pixel_scale_arcsec=scale)
@@ -298,8 +301,8 @@ def cost(a) -> None:
     t["metacal: 5 images + fixnoise + 5 HSM"] = time.process_time() - c0
     c0 = time.process_time()
     for c, (nz, _) in zip(cells, noise, strict=True):
-        fpfs_shape(product.image(c + nz, stamp=True), psf,
-                   noise_image=product.image(nz, stamp=True), noise_variance=var,
+        fpfs_shape(centre_stamp(product.image(c + nz), FPFS_STAMP), psf,
+                   noise_image=centre_stamp(product.image(nz), FPFS_STAMP), noise_variance=var,
                    pixel_scale_arcsec=scale)
     t["FPFS: product image + noise image + FPFS"] = time.process_time() - c0
     print("RESULTS")
@@ -334,6 +337,8 @@ def summary(a) -> None:
 
 
 def main() -> None:
+    from radioshear.calibration.anacal import FPFS_STAMP
+
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
     for name in ("bias", "cellerror", "noisefree", "cost"):
@@ -354,6 +359,8 @@ def main() -> None:
                            help="metacal adaptive moments, or AnaCal's FPFS (anacal)")
             s.add_argument("--fpfs-noise", choices=("rotated", "same"), default="rotated",
                            help="law of FPFS's noise image (calibration.anacal)")
+            s.add_argument("--fpfs-stamp", type=int, default=FPFS_STAMP,
+                           help="FPFS stamp side, pixels (calibration.anacal.FPFS_STAMP)")
             s.add_argument("--shear-max", type=float, default=0.02,
                            help="field shears U(-s, s) (0.02: the cubic response at 0.1 is "
                                 "+5e-3, see noisefree)")

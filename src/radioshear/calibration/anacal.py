@@ -26,13 +26,20 @@ from ..imaging.metacal import DEFAULT_PARAMS, MetacalParams
 from .fields import METACAL_ROW_COLUMNS, field_product
 from .metacal import cells_snr, profile_cells
 
-__all__ = ["FPFS_SIGMA_ARCSEC", "NJY_PER_JY", "NOISE_LAWS", "fpfs_shape", "measure_field_anacal"]
+__all__ = ["FPFS_SIGMA_ARCSEC", "FPFS_STAMP", "NJY_PER_JY", "NOISE_LAWS", "centre_stamp",
+           "fpfs_shape", "measure_field_anacal"]
 
 #: FPFS shapelet kernel σ, arcsec: chosen on the validation seed over 0.9″ (HSC's 0.52″
 #: amplifies the outer cells' noise; the product PSF's σ is 0.68″), docs/calibration.md.
 FPFS_SIGMA_ARCSEC = 1.3
 #: Jy → nJy: FPFS's flux weight ``c0`` is defined on the AB nJy scale (mag zero 31.4).
 NJY_PER_JY = 1e9
+#: FPFS stamp side, pixels (13.7″): chosen on the validation seed over the product's 64
+#: (9.2″), whose truncation of the PSF-convolved wings biases FPFS's analytic response
+#: noise-free by M₁ ≈ +0.25e-3 (δ = −30°), −0.45e-3 (δ = 0°), +0.4e-3 more for Sérsic
+#: n ≤ 4 (spin 4: the square stamp); 96 equals the full 128² image there
+#: (docs/calibration.md).  Costs 3.9 ms per FPFS call against 2.1 ms.
+FPFS_STAMP = 96
 #: Laws of FPFS's noise image (:func:`measure_field_anacal`).
 NOISE_LAWS = ("rotated", "same")
 
@@ -69,12 +76,19 @@ def fpfs_shape(image, psf, *, noise_image, noise_variance, pixel_scale_arcsec,
     return e, r, int(Flag.OK if ok else Flag.MEASUREMENT_FAILED)
 
 
+def centre_stamp(img: np.ndarray, stamp: int) -> np.ndarray:
+    """The central ``stamp``² pixels of a centred (n, n) image (centre stays at s//2)."""
+    c, h = img.shape[0] // 2, stamp // 2
+    return np.ascontiguousarray(img[c - h:c + h, c - h:c + h])
+
+
 def measure_field_anacal(field: int, *, seed: int, cfg: SimulationConfig, per_field: int,
                          ring: int = 2, protocol: str = "paired-noise",
                          shear_max: float = 0.1, dec_deg: float | None = None,
                          params: MetacalParams = DEFAULT_PARAMS, antithetic: bool = True,
                          sigma_arcsec: float = FPFS_SIGMA_ARCSEC,
-                         noise_law: str = "rotated") -> dict[str, np.ndarray]:
+                         noise_law: str = "rotated", stamp: int = FPFS_STAMP
+                         ) -> dict[str, np.ndarray]:
     """:func:`~radioshear.calibration.fields.measure_field_metacal` with FPFS on the
     product image instead of metacal moments (same draws, same noise streams: the second
     noise realisation is FPFS's noise image; ``antithetic`` negates both).
@@ -82,10 +96,13 @@ def measure_field_anacal(field: int, *, seed: int, cfg: SimulationConfig, per_fi
     ``noise_law``: the law of FPFS's noise image, ``"rotated"`` (default, the 90°-rotated
     cell law ``1/W(R⁻¹k)``: FPFS adds the image's modes unrotated, so the noise in e has
     the spin-2-free power ``P(k) + P(Rk)``; module docstring) or ``"same"`` (the data's law,
-    as for white noise: it doubles the data noise's spin-2 anisotropy).
+    as for white noise: it doubles the data noise's spin-2 anisotropy).  ``stamp``: FPFS's
+    stamp side, pixels (even, at most the image; :data:`FPFS_STAMP`), not the product's.
     """
     if noise_law not in NOISE_LAWS:
         raise ConfigError("noise_law", noise_law, f"one of {NOISE_LAWS}")
+    if not isinstance(stamp, int) or stamp % 2 or not 16 <= stamp <= cfg.imaging.image_size:
+        raise ConfigError("stamp", stamp, "an even integer in [16, image_size]")
     from ..population import galsim_profile
     from ..simulate import draw_field, field_members, row_values, signs_of
 
@@ -94,18 +111,18 @@ def measure_field_anacal(field: int, *, seed: int, cfg: SimulationConfig, per_fi
         draw = dataclasses.replace(draw, dec_rad=float(dec_deg) * DEG_TO_RAD)
     product = field_product(cfg, draw.dec_rad, params)
     n, scale = cfg.imaging.image_size, cfg.imaging.pixel_scale_arcsec
-    psf, var = product.psf(stamp=True), product.noise_variance()
+    psf, var = centre_stamp(product.psf(), stamp), product.noise_variance()
     rows = {k: [] for k in METACAL_ROW_COLUMNS}
     for unit, member, g in field_members(draw, cfg, per_field=per_field, ring=ring):
         noise = product.draw_noise(draw.streams["noise"])
-        extra = product.image(product.draw_noise(draw.streams["noise"],
-                                                 rotated=noise_law == "rotated"), stamp=True)
+        extra = centre_stamp(product.image(product.draw_noise(draw.streams["noise"],
+                                                       rotated=noise_law == "rotated")), stamp)
         for s in signs_of(protocol):
             t0 = time.perf_counter()
             cells = profile_cells(galsim_profile(g, shear=(s * draw.gamma[0],
                                                            s * draw.gamma[1])),
                                   n=n, pixel_scale_arcsec=scale)
-            got = [fpfs_shape(product.image(cells + sg * noise, stamp=True), psf,
+            got = [fpfs_shape(centre_stamp(product.image(cells + sg * noise), stamp), psf,
                               noise_image=sg * extra, noise_variance=var,
                               pixel_scale_arcsec=scale, sigma_arcsec=sigma_arcsec)
                    for sg in ((1.0, -1.0) if antithetic else (1.0,))]
