@@ -2,12 +2,25 @@ r"""AnaCal / FPFS (Li & Mandelbaum 2023; ``anacal`` on PyPI) on the uniform-cell
 
 FPFS measures shapelet modes of the PSF-deconvolved image and gives each ellipticity its
 **analytic** shear response ``∂e/∂g`` -- no sheared images.  It is given the product image
-``FT⁻¹[T F S]`` (64² stamp, in nJy so that its flux weight ``c0`` is on its own scale,
+``FT⁻¹[T F S]`` (:data:`FPFS_STAMP`² stamp, in nJy so that its flux weight ``c0`` is on its own scale,
 mag zero 31.4) and the product's round PSF ``FT⁻¹[T S]``, the source at the phase centre
-(forced detection), the product's pixel noise variance, and a pure noise image of the same
-law for its noise-bias correction.  The rows are those of
-:func:`radioshear.calibration.fields.measure_field_metacal` (``e`` = FPFS ``e1, e2``,
-``R`` = its ``de_i/dg_j``), so :func:`~radioshear.calibration.fields.metacal_bias` gives M
+(forced detection), the product's pixel noise variance (it does not enter e), and a pure
+noise image for its noise-bias correction.
+
+The noise image's law
+    anacal 0.8.3 adds the noise image's shapelet modes to the galaxy's **unrotated**: e with
+    a noise image equals e of the image plus that noise (only the response terms are
+    treated otherwise, its 90° rotation; ``tests/test_anacal.py`` checks the first).  The
+    cell noise here is not white: ``1/W`` follows the uv tracks, a spin-2 anisotropy of
+    12–13 % of the variance (δ = −30°, 0°).  A noise image of the data's law doubles it in
+    e, an additive bias ∝ noise² along e₁ at δ = −30° and e₂ at δ = 0° (C₁ = +1.3e-4,
+    C₂ = +1.9e-4 on the validation seed).  It is therefore drawn from the **90°-rotated**
+    law ``1/W(R⁻¹k)``: the noise in e has power ``P(k) + P(Rk)``, free of spin 2, and the
+    rotated copy has the data's law.  FPFS is run on a :data:`FPFS_STAMP`-pixel stamp,
+    larger than the product's (the 64-pixel one truncates the wings).
+
+The rows are those of :func:`radioshear.calibration.fields.measure_field_metacal` (``e`` =
+FPFS ``e1, e2``, ``R`` = its ``de_i/dg_j``), so :func:`~radioshear.calibration.fields.metacal_bias` gives M
 and C with ``⟨∂e/∂g⟩⁻¹⟨e⟩`` per field and sign.  ``anacal`` is an optional dependency
 (imported here only).
 """
