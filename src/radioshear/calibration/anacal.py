@@ -2,10 +2,10 @@ r"""AnaCal / FPFS (Li & Mandelbaum 2023; ``anacal`` on PyPI) on the uniform-cell
 
 FPFS measures shapelet modes of the PSF-deconvolved image and gives each ellipticity its
 **analytic** shear response ``∂e/∂g`` -- no sheared images.  It is given the product image
-``FT⁻¹[T F S]`` (:data:`FPFS_STAMP`² stamp, in nJy so that its flux weight ``c0`` is on its own scale,
-mag zero 31.4) and the product's round PSF ``FT⁻¹[T S]``, the source at the phase centre
-(forced detection), the product's pixel noise variance (it does not enter e), and a pure
-noise image for its noise-bias correction.
+``FT⁻¹[T F S]`` (a :data:`FPFS_STAMP`² stamp, in nJy so that its flux weight ``c0`` is on
+its own scale, mag zero 31.4) and the product's round PSF ``FT⁻¹[T S]``, the source at the
+phase centre (forced detection), the product's pixel noise variance (it does not enter
+e), and a pure noise image for its noise-bias correction.
 
 The noise image's law
     anacal 0.8.3 adds the noise image's shapelet modes to the galaxy's **unrotated**: e with
@@ -19,10 +19,11 @@ The noise image's law
     rotated copy has the data's law.  FPFS is run on a :data:`FPFS_STAMP`-pixel stamp,
     larger than the product's (the 64-pixel one truncates the wings).
 
-The rows are those of :func:`radioshear.calibration.fields.measure_field_metacal` (``e`` =
-FPFS ``e1, e2``, ``R`` = its ``de_i/dg_j``), so :func:`~radioshear.calibration.fields.metacal_bias` gives M
-and C with ``⟨∂e/∂g⟩⁻¹⟨e⟩`` per field and sign.  ``anacal`` is an optional dependency
-(imported here only).
+The rows are those of :func:`radioshear.calibration.fields.measure_field_metacal`
+(``e`` = FPFS ``e1, e2``, ``R`` = its ``de_i/dg_j``), so
+:func:`~radioshear.calibration.fields.metacal_bias` gives M and C with
+``⟨∂e/∂g⟩⁻¹⟨e⟩`` per field and sign.  ``anacal`` is an optional dependency (imported
+here only).
 """
 
 from __future__ import annotations
