@@ -220,10 +220,34 @@ def cellerror(a) -> None:
               f"M1 {m[0]:+.2e}, M2 {m[1]:+.2e}")
 
 
+def _noisefree_shape(a, product, params, scale):
+    """``cells -> (e, R)`` of the noise-free estimator: metacal moments, or FPFS on its
+    own stamp (``--estimator fpfs --fpfs-stamp``)."""
+    from radioshear.calibration.anacal import centre_stamp, fpfs_shape
+    from radioshear.calibration.metacal import metacal_shape
+
+    if a.estimator == "fpfs":
+        psf = centre_stamp(product.psf(), a.fpfs_stamp)
+        zero = np.zeros_like(psf)
+
+        def shape(cells):
+            e, r, _ = fpfs_shape(centre_stamp(product.image(cells), a.fpfs_stamp), psf,
+                                 noise_image=zero, noise_variance=1e-20,
+                                 pixel_scale_arcsec=scale)
+            return e, r
+        return shape
+
+    def shape(cells):
+        res = metacal_shape(product.metacal_images(cells), gamma=params.gamma,
+                            pixel_scale_arcsec=scale)
+        return res.e, res.R
+    return shape
+
+
 def noisefree(a) -> None:
     """Noise-free M of the bias runs' sky (profile transforms) for shears scaled down."""
     from radioshear.calibration.fields import field_product
-    from radioshear.calibration.metacal import metacal_shape, profile_cells
+    from radioshear.calibration.metacal import profile_cells
     from radioshear.config import load_config
     from radioshear.constants import DEG_TO_RAD
     from radioshear.imaging.metacal import MetacalParams
@@ -233,31 +257,102 @@ def noisefree(a) -> None:
     cfg = load_config(a.config)
     params = MetacalParams(**{**json.loads(a.params), "fixnoise": False})
     n, scale = cfg.imaging.image_size, cfg.imaging.pixel_scale_arcsec
-    scales = (1.0, 0.5, 0.2)
+    scales = tuple(float(x) for x in a.scales.split(","))
     acc = {s: [] for s in scales}
+    product = field_product(cfg, a.dec * DEG_TO_RAD, params)
+    shape = _noisefree_shape(a, product, params, scale)
     for f in range(a.fields):
         draw = draw_field(f, seed=a.seed, cfg=cfg, shear_max=0.1)
-        product = field_product(cfg, a.dec * DEG_TO_RAD, params)
         for _, _, g in field_members(draw, cfg, per_field=a.per_field, ring=2):
             for s in scales:
                 gam = s * np.array(draw.gamma)
-                sh = {}
-                for sgn in (1, -1):
-                    cells = profile_cells(galsim_profile(g, shear=tuple(sgn * gam)), n=n,
-                                          pixel_scale_arcsec=scale)
-                    sh[sgn] = metacal_shape(product.metacal_images(cells), gamma=params.gamma,
-                                            pixel_scale_arcsec=scale)
-                acc[s].append([*(0.5 * (sh[1].e - sh[-1].e)),
-                               *(0.5 * (sh[1].R + sh[-1].R) @ gam)])
+                sh = {sgn: shape(profile_cells(galsim_profile(g, shear=tuple(sgn * gam)), n=n,
+                                               pixel_scale_arcsec=scale)) for sgn in (1, -1)}
+                acc[s].append([*(0.5 * (sh[1][0] - sh[-1][0])),
+                               *(0.5 * (sh[1][1] + sh[-1][1]) @ gam)])
     print("RESULTS")
     print(f"noisefree: {a.fields * a.per_field} galaxies (ring pairs), seed {a.seed}, "
-          f"profile transforms, params {a.params}")
+          f"dec {a.dec}, config {a.config}, profile transforms, params {a.params}, "
+          f"estimator {a.estimator}" + (f" (stamp {a.fpfs_stamp})" if a.estimator == "fpfs"
+                                        else ""))
     for s in scales:
         arr = np.array(acc[s])
         arr = arr[np.isfinite(arr).all(axis=1)]  # moments failed on some image
         m = (arr[:, :2] * arr[:, 2:]).sum(axis=0) / (arr[:, 2:] ** 2).sum(axis=0) - 1.0
         print(f"shear x {s} (|γ| <= {0.1 * s:g}, {len(arr)} measured): (e(+γ) - e(-γ))/2 "
               f"against ⟨R⟩γ: M1 {m[0]:+.2e}, M2 {m[1]:+.2e}")
+
+
+def _d4_orbit(grid):
+    """The 8 images of an FFT-order cell grid under the square lattice's symmetries."""
+    from radioshear.imaging.metacal import rotate_cells
+
+    out = []
+    for _ in range(4):
+        out += [grid, np.roll(grid[:, ::-1], 1, axis=1)]
+        grid = rotate_cells(grid)
+    return np.array(out)
+
+
+def noiselaw(a) -> None:
+    """FPFS's additive noise bias at zero shear: ⟨e⟩ over 90° pairs and antithetic noise
+    with FPFS's noise image of the data's law, the rotated law, none, and with both noises
+    made isotropic (D4-orbit mean of 1/W); the noise law's spin-2 and spin-4 parts."""
+    from radioshear.calibration.anacal import centre_stamp, fpfs_shape
+    from radioshear.calibration.fields import field_product
+    from radioshear.calibration.metacal import profile_cells
+    from radioshear.config import load_config
+    from radioshear.constants import DEG_TO_RAD
+    from radioshear.imaging.metacal import UniformCells, cell_frequencies
+    from radioshear.population import galsim_profile
+    from radioshear.simulate import draw_field, field_members
+
+    cfg, params = load_config(a.config), _params(a)
+    n, scale, st = cfg.imaging.image_size, cfg.imaging.pixel_scale_arcsec, a.fpfs_stamp
+    prod = field_product(cfg, a.dec * DEG_TO_RAD, params)
+    orbit = _d4_orbit(prod.variance)
+    with np.errstate(divide="ignore"):
+        iso = UniformCells(np.where(prod.mask, 1.0 / orbit.mean(axis=0), 0.0), params=params)
+    t2v = prod._taper_at(prod.taper, 0.0, 0.0) ** 2 * prod.variance
+    kx, ky = cell_frequencies(n)
+    phi = np.arctan2(ky, kx)
+    spin = [np.sum(t2v * np.exp(1j * m * phi)) / t2v.sum() for m in (2, 4)]
+    psf, var = centre_stamp(prod.psf(), st), prod.noise_variance()
+    laws = ("same", "rotated", "none", "isotropic")
+    acc = {k: [] for k in laws}
+    for f in range(a.fields):
+        draw = draw_field(f, seed=a.seed, cfg=cfg, shear_max=0.02)
+        rng = np.random.default_rng([a.seed, f])
+        for _, _, g in field_members(draw, cfg, per_field=a.per_field, ring=2):
+            cells = profile_cells(galsim_profile(g), n=n, pixel_scale_arcsec=scale)
+            state = rng.bit_generator.state
+            for law in laws:
+                rng.bit_generator.state = state  # the same normals for every law
+                p = iso if law == "isotropic" else prod
+                nz = p.draw_noise(rng)
+                ex = centre_stamp(p.image(p.draw_noise(rng, rotated=law == "rotated")), st)
+                got = [fpfs_shape(centre_stamp(p.image(cells + sg * nz), st), psf,
+                                  noise_image=(0.0 if law == "none" else sg) * ex,
+                                  noise_variance=var, pixel_scale_arcsec=scale)
+                       for sg in (1.0, -1.0)]
+                acc[law].append([f, *np.mean([x[0] for x in got], 0),
+                                 *np.mean([x[1] for x in got], 0).ravel()])
+    inflation = np.sum(orbit.max(axis=0) * t2v / prod.variance.clip(1e-300)) / t2v.sum()
+    print("RESULTS")
+    print(f"noiselaw: seed {a.seed}, {a.fields} fields x {a.per_field} galaxies, dec {a.dec}, "
+          f"config {a.config}, FPFS stamp {st}, zero shear; tapered noise variance: spin-2 "
+          f"part {abs(spin[0]):.3f} (axis {np.degrees(np.angle(spin[0])) / 2:+.1f} deg), "
+          f"spin-4 {abs(spin[1]):.3f}; isotropic by adding noise (D4-orbit maximum): "
+          f"variance x {inflation:.3f}")
+    for law in laws:
+        r = np.array(acc[law])
+        pair = 0.5 * (r[0::2, 1:3] + r[1::2, 1:3])  # the two members of each ring pair
+        fe = pair.reshape(a.fields, -1, 2).mean(axis=1)
+        m, e = fe.mean(axis=0), fe.std(axis=0, ddof=1) / np.sqrt(a.fields)
+        rr = r[:, 3:].mean(axis=0)
+        print(f"noise image {law:9s}: ⟨e⟩ {1e4 * m[0]:+.2f} ± {1e4 * e[0]:.2f}, "
+              f"{1e4 * m[1]:+.2f} ± {1e4 * e[1]:.2f} (1e-4); ⟨R11⟩ {rr[0]:.4f} ⟨R22⟩ "
+              f"{rr[3]:.4f}; C = ⟨e⟩/⟨R⟩ {1e4 * m[0] / rr[0]:+.2f}, {1e4 * m[1] / rr[3]:+.2f}")
 
 
 def cost(a) -> None:
@@ -341,7 +436,7 @@ def main() -> None:
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
-    for name in ("bias", "cellerror", "noisefree", "cost"):
+    for name in ("bias", "cellerror", "noisefree", "noiselaw", "cost"):
         s = sub.add_parser(name)
         s.add_argument("--fields", type=int, default=20)
         s.add_argument("--per-field", type=int, default=20)
@@ -349,18 +444,22 @@ def main() -> None:
         s.add_argument("--dec", type=float, default=-30.0)
         s.add_argument("--config", default=None)
         s.add_argument("--params", default="{}", help="MetacalParams as JSON")
+        if name in ("bias", "noisefree", "noiselaw"):
+            s.add_argument("--estimator", choices=("metacal", "fpfs"), default="metacal",
+                           help="metacal adaptive moments, or AnaCal's FPFS (anacal)")
+            s.add_argument("--fpfs-stamp", type=int, default=FPFS_STAMP,
+                           help="FPFS stamp side, pixels (calibration.anacal.FPFS_STAMP)")
+        if name == "noisefree":
+            s.add_argument("--scales", default="1,0.5,0.2",
+                           help="field shears (|γ| <= 0.1) scaled by each of these")
         if name == "bias":
             s.add_argument("--workers", type=int, default=1)
             s.add_argument("--first-field", type=int, default=0,
                            help="fields first .. first + fields - 1 (to extend a run)")
             s.add_argument("--bootstrap", type=int, default=1000)
             s.add_argument("--no-antithetic", action="store_true")
-            s.add_argument("--estimator", choices=("metacal", "fpfs"), default="metacal",
-                           help="metacal adaptive moments, or AnaCal's FPFS (anacal)")
             s.add_argument("--fpfs-noise", choices=("rotated", "same"), default="rotated",
                            help="law of FPFS's noise image (calibration.anacal)")
-            s.add_argument("--fpfs-stamp", type=int, default=FPFS_STAMP,
-                           help="FPFS stamp side, pixels (calibration.anacal.FPFS_STAMP)")
             s.add_argument("--shear-max", type=float, default=0.02,
                            help="field shears U(-s, s) (0.02: the cubic response at 0.1 is "
                                 "+5e-3, see noisefree)")
@@ -370,8 +469,8 @@ def main() -> None:
     s.add_argument("--seed", type=int, required=True, help="bootstrap seed (the run's)")
     s.add_argument("--bootstrap", type=int, default=1000)
     a = p.parse_args()
-    {"bias": bias, "cellerror": cellerror, "noisefree": noisefree, "cost": cost,
-     "summary": summary}[a.cmd](a)
+    {"bias": bias, "cellerror": cellerror, "noisefree": noisefree, "noiselaw": noiselaw,
+     "cost": cost, "summary": summary}[a.cmd](a)
 
 
 if __name__ == "__main__":
