@@ -89,3 +89,5 @@ def test_noise_law_is_checked():
     with pytest.raises(ConfigError):
         measure_field_anacal(0, seed=1, cfg=SimulationConfig(), per_field=2,
                              noise_law="white")
+    with pytest.raises(ConfigError):
+        measure_field_anacal(0, seed=1, cfg=SimulationConfig(), per_field=2, stamp=63)
