@@ -115,7 +115,7 @@ def cmd_run(args) -> dict:
     wall = time.perf_counter() - t0
     summary = field_shear_summary(rows, variants=run.separations, n_fields=len(fields),
                                   area_arcmin2=args.size**2, n_boot=args.boot,
-                                  seed=args.seed)
+                                  seed=args.seed, flux_min_ujy=args.wl_flux_min)
     doc = {"summary": summary, "fields": fields, "timing": timing, "wall_s": wall,
            "main_cpu_s": time.process_time() - c0, "machine": platform.processor() or
            platform.machine(), "cpus": os.cpu_count(), "load_avg": os.getloadavg(),
@@ -171,6 +171,9 @@ def main(argv=None):
     p.add_argument("--integration-s", type=float, default=1200.0)
     p.add_argument("--shear-max", type=float, default=0.05)
     p.add_argument("--fit-flux-min", type=float, default=5.0, help="µJy")
+    p.add_argument("--wl-flux-min", type=float, default=0.0,
+                   help="run: summarise only galaxies at least this bright, µJy (0: all of "
+                        "the weak-lensing sample, ≥ 18.2 µJy)")
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--boot", type=int, default=1000)
     p.add_argument("--out", required=True, help="folder of the shards (resumable)")

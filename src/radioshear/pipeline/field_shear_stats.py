@@ -28,6 +28,7 @@ import math
 
 import numpy as np
 
+from ..constants import UJY_TO_JY
 from ..errors import DataError
 
 __all__ = ["DISTANCE_BINS_ARCSEC", "PROTOCOL", "RING", "estimator_rows", "difference_rows",
@@ -167,7 +168,8 @@ def _variant_block(rows, variant, iso_t, d_unit, n_boot, seed) -> dict:
 
 
 def field_shear_summary(rows: dict, *, variants, n_fields: int, area_arcmin2: float,
-                        n_boot: int = 1000, seed: int = 0) -> dict:
+                        n_boot: int = 1000, seed: int = 0, flux_min_ujy: float = 0.0
+                        ) -> dict:
     """M, C, ΔM, shape RMSE, by neighbour distance, and the density (module docstring).
 
     Parameters
@@ -182,6 +184,9 @@ def field_shear_summary(rows: dict, *, variants, n_fields: int, area_arcmin2: fl
         Area of one field.
     n_boot, seed : int
         Bootstrap resamples and seed (fixed: the summary is a function of the rows).
+    flux_min_ujy : float
+        A stricter weak-lensing cut: only galaxies at least this bright (µJy; a cut on
+        a true quantity all of a unit's images share, so it cannot bias the shear).
 
     Returns
     -------
@@ -194,10 +199,14 @@ def field_shear_summary(rows: dict, *, variants, n_fields: int, area_arcmin2: fl
     """
     from ..shear.estimators import unit_table
 
+    if flux_min_ujy > 0:
+        keep = np.asarray(rows["flux_jy"]) >= flux_min_ujy * UJY_TO_JY
+        rows = {c: np.asarray(v)[keep] for c, v in rows.items()}
     iso_t = unit_table(estimator_rows(rows, ISOLATED), ring=RING, protocol=PROTOCOL)
     d_unit = _unit_values(rows, iso_t, "d_nn_arcsec")
     area = n_fields * float(area_arcmin2)
     out = {"n_fields": int(n_fields), "n_galaxies": int(iso_t.n_units),
+           "flux_min_ujy": float(flux_min_ujy),
            "isolated": _bias(iso_t, None, n_boot, seed),
            "density": {"wl": iso_t.n_units / area,
                        "isolated_kept": float(iso_t.ok.sum()) / area},
