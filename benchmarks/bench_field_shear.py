@@ -46,24 +46,30 @@ def _run(args, integration_s: float, **extra):
                          **extra)
 
 
+#: Which error the tables show: "M_err" (field bootstrap; it needs a few tens of
+#: fields), "M_err_units" (galaxies resampled within each field) or "M_err_ols".
+ERR = {"key": "M_err"}
+
+
 def _fmt(est, a, scale=1e3):
-    m, e = est["M"][a], est["M_err"][a]
+    m, e = est["M"][a], est[ERR["key"]][a]
     if m is None:
         return "–"
     return f"{m * scale:+.2f} ± {e * scale:.2f}" if e is not None else f"{m * scale:+.2f}"
 
 
 def _fmt_c(est, a, scale=1e4):
-    c, e = est["C"][a], est["C_err"][a]
+    c, e = est["C"][a], est[ERR["key"].replace("M_", "C_")][a]
     if c is None:
         return "–"
     return f"{c * scale:+.2f} ± {e * scale:.2f}" if e is not None else f"{c * scale:+.2f}"
 
 
 def markdown(summary: dict) -> str:
-    """The summary's tables (M and ΔM in 1e-3, C in 1e-4; field-bootstrap errors)."""
+    """The summary's tables (M and ΔM in 1e-3, C in 1e-4; errors: :data:`ERR`)."""
     iso = summary["isolated"]
-    lines = [f"{summary['n_fields']} fields, {summary['n_galaxies']} weak-lensing galaxies "
+    lines = [f"errors: {ERR['key']}; {summary['n_fields']} fields, "
+             f"{summary['n_galaxies']} weak-lensing galaxies "
              f"(each ×2 twin ×2 shear signs); density {summary['density']['wl']:.2f} "
              "arcmin⁻² before flags; "
              + ", ".join(f"{k.replace('_kept', '')} keeps {v:.2f}"
@@ -182,7 +188,11 @@ def main(argv=None):
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--summary-only", action="store_true",
                    help="run: summarise the fields finished so far, compute nothing")
+    p.add_argument("--errors", choices=("fields", "units", "ols"), default="fields",
+                   help="run: the error the tables show (field bootstrap, unit bootstrap, "
+                        "OLS); the JSON holds all three")
     args = p.parse_args(argv)
+    ERR["key"] = {"fields": "M_err", "units": "M_err_units", "ols": "M_err_ols"}[args.errors]
     return cmd_run(args) if args.command == "run" else cmd_sampling(args)
 
 

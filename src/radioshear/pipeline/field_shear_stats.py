@@ -92,7 +92,7 @@ def _bias(table, mask, n_boot: int, seed: int) -> dict:
     from ..shear.estimators import shear_bias
 
     return shear_bias(table, protocol=PROTOCOL, estimator="weighted", n_boot=n_boot,
-                      seed=seed, mask=mask, unit_bootstrap=False)
+                      seed=seed, mask=mask, unit_bootstrap=True)
 
 
 def _rmse_ratio(rows, variant, ok_img, fields, n_boot, seed) -> dict:
