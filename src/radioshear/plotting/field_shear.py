@@ -58,7 +58,11 @@ def plot_m_against_distance(summary: dict, path, *, title: str = "") -> Path:
     bx.axhline(1.0, color="k", lw=0.8)
     bx.axhspan(0.0, 1.1, color="0.9")
     bx.set_ylabel("RMSE field / isolated")
-    bx.set_xlabel("distance to the nearest neighbour [arcsec] (bin centre)")
+    bx.set_xlabel("distance to the nearest neighbour [arcsec] (bin centre; errors: field "
+                  "bootstrap)")
+    ticks = [1, 3, 10, 30, 100]
+    bx.set_xticks(ticks, [str(t) for t in ticks])
+    bx.minorticks_off()
     ax.set_title(title or f"{summary['n_fields']} fields, {summary['n_galaxies']} "
                  "weak-lensing galaxies (x2 twin x2 shear signs)", fontsize=9)
     fig.tight_layout()
