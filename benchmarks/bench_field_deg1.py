@@ -102,6 +102,13 @@ def report_stage(a) -> dict:
     from radioshear.detection.match import detection_summary
 
     truth = Table.read(a.dir / "truth.fits")
+    if not (a.dir / _shapes(a)).is_file():  # detection only (lensfit not run yet)
+        det = Table.read(a.dir / "deg1-det.fits")
+        m = match_to_truth(det["ra_deg"], det["dec_deg"], truth["ra_deg"], truth["dec_deg"],
+                           truth_flux_jy=truth["flux_jy"], radius_arcsec=a.radius)
+        return {"summary": detection_summary(m, truth_flux_jy=truth["flux_jy"],
+                                             det_flux_jy=det["flux_jy"],
+                                             det_snr=det["flux_jy"] / det["flux_err_jy"])}
     shapes = Table.read(a.dir / _shapes(a))
     det = Table.read(a.dir / "deg1-det.fits") if a.positions == "detections" else shapes
     if a.positions == "truth":  # measured at the truth positions: every one is "detected"
@@ -161,8 +168,9 @@ def markdown(r: dict, argv: list[str]) -> str:
                   f"{s['completeness']:.3f} ({s['n_detected']}/{s['n_truth']}), purity "
                   f"{s['purity']:.3f} ({s['n_true']}/{s['n_det']}, detections ≥ 50 µJy and "
                   f"SNR ≥ 10)."]
-        for name, what in (("50", "truth ≥ 50 µJy"), ("all", "every truth source above "
-                                                       "the field's cut (is_wl)")):
+        cuts = (("50", "truth ≥ 50 µJy"),
+                ("all", "every truth source above the field's cut (is_wl)"))
+        for name, what in cuts if "rmse_e1_50" in rep else ():
             lines.append(f"lensfit on the {rep[f'n_fitted_{name}']} matched, unflagged "
                          f"galaxies of {what} ({rep[f'n_truth_{name}']} in truth, "
                          f"{rep[f'n_flagged_{name}']} flagged): RMSE e1/e2 "
