@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from .args import add_execution, command, int_arg, json_object, load_config
+from .measure_field import field_args
 
 __all__ = ["add_parsers"]
 
@@ -69,12 +70,6 @@ def add_parsers(sub) -> None:
                    help="with --catalog/--detect, for the image methods: 'subtract' "
                         "(default) removes every other source's lensfit model from the "
                         "visibilities before imaging each source; 'none' keeps them")
-    m.add_argument("--lensfit-separation", choices=("subtract", "facet", "joint"),
-                   default="subtract",
-                   help="with --catalog/--detect, lensfit's own: 'subtract' (default) "
-                        "fits each source with its neighbours' models subtracted "
-                        "(Gauss-Seidel), 'joint' fits overlapping groups jointly, 'facet' "
-                        "fits each source once on the data as they are")
     m.add_argument("--calibration", choices=("none", "self"), default="none",
                    help="with --catalog/--detect: 'self' self-calibrates lensfit's fits "
                         "on the MS's own coverage and noise (response r11..r22_lensfit and "
@@ -91,15 +86,7 @@ def add_parsers(sub) -> None:
     m.add_argument("--out", help="with --catalog or --detect: the shape catalogue to write "
                    "(FITS)")
     _detect_args(m)
-    m.add_argument("--work", help="with --catalog/--detect: work directory of the run's "
-                   "checkpoints; a run started again with the same arguments resumes "
-                   "from it (default: OUT.parts, removed once OUT is written)")
-    m.add_argument("--keep-work", action="store_true",
-                   help="keep the work directory after OUT is written")
-    m.add_argument("--chunk", type=int_arg(1), default=None,
-                   help="with --catalog/--detect: sources per task of the image methods "
-                        "(16)")
-    add_execution(m)
+    field_args(m)
     m.add_argument("--convention", choices=("radioshear", "radiolensfit2", "radec"),
                    default="radioshear",
                    help="with --catalog/--detect: ellipticity convention of the output: "

@@ -6,9 +6,29 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .args import load_config
+from .args import add_execution, int_arg, load_config
 
-__all__ = ["measure_field"]
+__all__ = ["measure_field", "field_args"]
+
+
+def field_args(m) -> None:
+    """``measure``'s options for a field: lensfit's separation, the work directory,
+    chunks and the execution (``--workers``, ``--scheduler``, ``--no-progress``)."""
+    m.add_argument("--lensfit-separation", choices=("subtract", "facet", "joint"),
+                   default="subtract",
+                   help="with --catalog/--detect, lensfit's own: 'subtract' (default) "
+                        "fits each source with its neighbours' models subtracted "
+                        "(Gauss-Seidel), 'joint' fits overlapping groups jointly, 'facet' "
+                        "fits each source once on the data as they are")
+    m.add_argument("--work", help="with --catalog/--detect: work directory of the run's "
+                   "checkpoints; a run started again with the same arguments resumes "
+                   "from it (default: OUT.parts, removed once OUT is written)")
+    m.add_argument("--keep-work", action="store_true",
+                   help="keep the work directory after OUT is written")
+    m.add_argument("--chunk", type=int_arg(1), default=None,
+                   help="with --catalog/--detect: sources per task of the image methods "
+                        "(16)")
+    add_execution(m)
 
 
 def measure_field(a, methods: dict, specs: dict) -> int:
