@@ -55,6 +55,10 @@ MEASURE_FORMAT = "radioshear-measure"
 #: when a run is killed.
 CHUNK_SOURCES = 16
 
+#: lensfit's extras a source's exponential model is made of
+#: (:func:`radioshear.pipeline.field_sources.exponential_models`).
+_MODEL_KEYS = ("flux_jy", "alpha_arcsec", "e1_ml", "e2_ml", "l_rad", "m_rad")
+
 #: The columns of a part besides the methods' ``x_<extra>`` values.
 RESULT_COLUMNS = ("index", "e1", "e2", "e1_err", "e2_err", "weight", "flag", "seconds")
 
@@ -328,8 +332,7 @@ def fits_params(fits):
     where a source has none), or None."""
     if fits is None:
         return None
-    keys = ("flux_jy", "alpha_arcsec", "e1_ml", "e2_ml", "l_rad", "m_rad")
-    return np.array([[float(r.extra.get(k, math.nan)) for k in keys] for r in fits], float)
+    return np.array([[float(r.extra.get(k, math.nan)) for k in _MODEL_KEYS] for r in fits], float)
 
 
 def _model_of(vis, params):
@@ -338,8 +341,7 @@ def _model_of(vis, params):
     from ..methods.base import ShapeResult
     from .field_sources import exponential_models
 
-    keys = ("flux_jy", "alpha_arcsec", "e1_ml", "e2_ml", "l_rad", "m_rad")
-    results = [ShapeResult(math.nan, math.nan, extra=dict(zip(keys, row, strict=True)))
+    results = [ShapeResult(math.nan, math.nan, extra=dict(zip(_MODEL_KEYS, row, strict=True)))
                for row in params]
     return exponential_models(vis, results)
 
