@@ -8,8 +8,8 @@ runs in its own child process, so its peak RSS is its own (``resource.getrusage`
 1. ``detect``: the MS read, a tapered, coarser image of the whole field (no full-resolution
    image: ``--taper`` 2″ and ``--pixel-scale`` 0.6″ by default, N = 6,000), CLEAN and
    PyBDSF (:func:`radioshear.detection.detect_field_ms`) -> ``DIR/deg1-det.fits``;
-2. ``lensfit``: every detection fitted jointly from the MS read once
-   (:func:`radioshear.methods.lensfit.fit_field_ms`, seeded with PyBDSF's flux and size,
+2. ``lensfit``: every detection fitted jointly from the MS read once, on ``--threads``
+   threads (:func:`radioshear.methods.lensfit.fit_field_ms`, seeded with PyBDSF's flux and size,
    :func:`radioshear.detection.seed_models`, ML estimate as ``measure`` writes it) ->
    ``DIR/deg1-shapes.fits``;
 3. ``report``: detections matched to truth (:func:`radioshear.detection.match_to_truth`),
@@ -20,7 +20,7 @@ runs in its own child process, so its peak RSS is its own (``resource.getrusage`
 Run::
 
     nice -n 5 .venv/bin/python benchmarks/bench_field_deg1.py DIR [--taper 2]
-        [--pixel-scale 0.6] [--stages detect lensfit report]
+        [--pixel-scale 0.6] [--stages detect lensfit report] [--threads 2]
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ import sys
 import time
 from pathlib import Path
 
-for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # numba: --threads
     os.environ.setdefault(_v, "1")
 
 import numpy as np  # noqa: E402
@@ -57,7 +57,11 @@ def detect_stage(a) -> dict:
     t0 = time.perf_counter()
     field, det = detect_field_ms(a.dir / "field.ms", cfg, thresh_pix=a.thresh_pix,
                                  thresh_isl=a.thresh_isl)
-    det.meta.update({"NPIX": field.npix, "NOISERMS": field.noise_rms})
+    from radioshear.detection import beam_fwhm
+
+    bmaj, bmin, bpa = beam_fwhm(field.clean.beam, field.pixel_scale_arcsec)
+    det.meta.update({"NPIX": field.npix, "NOISERMS": field.noise_rms, "BMAJ": bmaj,
+                     "BMIN": bmin, "BPA": bpa})
     det.write(a.dir / "deg1-det.fits", overwrite=True)
     return {"wall_s": time.perf_counter() - t0, "npix": field.npix, "n_det": len(det),
             "noise_ujy": field.noise_rms * 1e6, "clean_iter": field.clean.n_iter,
@@ -82,13 +86,13 @@ def lensfit_stage(a) -> dict:
     radec = np.deg2rad(np.stack([cat["ra_deg"], cat["dec_deg"]], axis=1))
     t0 = time.perf_counter()
     res = fit_field_ms(a.dir / "field.ms", radec, method=LensFit(pixel_window=None),
-                       extras=False, **seeds)
+                       extras=False, threads=a.threads, **seeds)
     wall = time.perf_counter() - t0
     write_shape_catalogue(a.dir / _shapes(a), ra_rad=radec[:, 0], dec_rad=radec[:, 1],
                           results={"lensfit": res}, meta={"bench": "deg1",
                                                           "position": a.positions})
     return {"wall_s": wall, "n_fit": len(res), "n_flagged": int(sum(r.flag != 0 for r in res)),
-            "s_per_source": wall / max(len(res), 1), **_usage()}
+            "s_per_source": wall / max(len(res), 1), "threads": a.threads, **_usage()}
 
 
 def _shapes(a) -> str:
@@ -106,11 +110,16 @@ def report_stage(a) -> dict:
         det = Table.read(a.dir / "deg1-det.fits")
         m = match_to_truth(det["ra_deg"], det["dec_deg"], truth["ra_deg"], truth["dec_deg"],
                            truth_flux_jy=truth["flux_jy"], radius_arcsec=a.radius)
-        return {"summary": detection_summary(m, truth_flux_jy=truth["flux_jy"],
-                                             det_flux_jy=det["flux_jy"],
-                                             det_snr=det["flux_jy"] / det["flux_err_jy"])}
+        out = {"summary": detection_summary(m, truth_flux_jy=truth["flux_jy"],
+                                            det_flux_jy=det["flux_jy"],
+                                            det_snr=det["flux_jy"] / det["flux_err_jy"])}
+        beam = _beam_arcsec(a, det)
+        if beam:
+            out["beam_match"] = beam_match(det, truth, beam)
+        return out
     shapes = Table.read(a.dir / _shapes(a))
     det = Table.read(a.dir / "deg1-det.fits") if a.positions == "detections" else shapes
+    beam = _beam_arcsec(a, det)
     if a.positions == "truth":  # measured at the truth positions: every one is "detected"
         det["flux_err_jy"] = np.full(len(det), 1e-9)
     m = match_to_truth(det["ra_deg"], det["dec_deg"], truth["ra_deg"], truth["dec_deg"],
@@ -118,6 +127,8 @@ def report_stage(a) -> dict:
     s = detection_summary(m, truth_flux_jy=truth["flux_jy"], det_flux_jy=det["flux_jy"],
                           det_snr=det["flux_jy"] / det["flux_err_jy"])
     out = {"summary": s}
+    if a.positions == "detections" and beam:
+        out["beam_match"] = beam_match(det, truth, beam)
     # lensfit on the matched galaxies: truth >= 50 uJy, and every source above the
     # field's weak-lensing cut (truth's is_wl), one detection each
     cuts = {"50": np.asarray(truth["flux_jy"]) >= 50e-6,
@@ -137,6 +148,44 @@ def report_stage(a) -> dict:
     return out
 
 
+def _beam_arcsec(a, det) -> float | None:
+    """The detection image's restoring-beam FWHM, arcsec (geometric mean of its axes):
+    ``--beam-arcsec``, else the catalogue's ``BMAJ``/``BMIN`` (degrees), else None."""
+    if a.beam_arcsec:
+        return float(a.beam_arcsec)
+    if "BMAJ" in det.meta and "BMIN" in det.meta:
+        return 3600.0 * float(np.sqrt(det.meta["BMAJ"] * det.meta["BMIN"]))
+    return None
+
+
+def beam_match(det, truth, beam_arcsec: float) -> dict:
+    """Purity of the weak-lensing detections with a match radius of half the detection
+    beam's FWHM (the 1″ default is 1.6 FWHM of the full-resolution beam, but a fifth of the
+    tapered one's), and what the detections unmatched at 1″ are: ``spurious`` (no truth
+    source within half a beam), ``blend`` (two or more within it), ``offset`` (one)."""
+    from astropy import units as u
+    from astropy.coordinates import SkyCoord
+
+    from radioshear.detection import match_to_truth
+    from radioshear.detection.match import MATCH_RADIUS_ARCSEC, detection_summary
+
+    radius = 0.5 * beam_arcsec
+    snr = det["flux_jy"] / det["flux_err_jy"]
+    m = match_to_truth(det["ra_deg"], det["dec_deg"], truth["ra_deg"], truth["dec_deg"],
+                       truth_flux_jy=truth["flux_jy"], radius_arcsec=radius)
+    s = detection_summary(m, truth_flux_jy=truth["flux_jy"], det_flux_jy=det["flux_jy"],
+                          det_snr=snr)
+    m1 = match_to_truth(det["ra_deg"], det["dec_deg"], truth["ra_deg"], truth["dec_deg"],
+                        radius_arcsec=MATCH_RADIUS_ARCSEC)
+    sel = (np.asarray(det["flux_jy"]) >= 50e-6) & (np.asarray(snr) >= 10) & ~m1.det_true
+    dc = SkyCoord(det["ra_deg"][sel] * u.deg, det["dec_deg"][sel] * u.deg)
+    tc = SkyCoord(truth["ra_deg"] * u.deg, truth["dec_deg"] * u.deg)
+    near = np.bincount(tc.search_around_sky(dc, radius * u.arcsec)[0], minlength=int(sel.sum()))
+    return {"beam_arcsec": beam_arcsec, "radius_arcsec": radius, "summary": s,
+            "unmatched_1arcsec": int(sel.sum()), "spurious": int(np.sum(near == 0)),
+            "offset": int(np.sum(near == 1)), "blend": int(np.sum(near >= 2))}
+
+
 def _child(stage: str, argv: list[str]) -> dict:
     p = subprocess.run([sys.executable, __file__, *argv, "--child", stage],
                        capture_output=True, text=True, check=False)
@@ -151,8 +200,9 @@ def markdown(r: dict, argv: list[str]) -> str:
     s = rep.get("summary", {})
     lines = [f"### 1 deg², 10⁴ galaxies: detection and lensfit on this machine "
              f"({datetime.date.today()})", "",
-             f"Command: `python benchmarks/bench_field_deg1.py {' '.join(argv)}`; one thread "
-             f"per stage, load average {r['load']:.1f} at the start (shared machine).", "",
+             f"Command: `python benchmarks/bench_field_deg1.py {' '.join(argv)}`; each stage "
+             f"in its own process, detection on one thread; load average {r['load']:.1f} at "
+             f"the start.", "",
              "| stage | wall s | CPU s | peak RSS MB | what |", "|---|---|---|---|---|"]
     if d:
         lines.append(f"| detect | {d['wall_s']:.0f} | {d['cpu_s']:.0f} | "
@@ -161,7 +211,8 @@ def markdown(r: dict, argv: list[str]) -> str:
                      f"PyBDSF: {d['n_det']} detections |")
     if f:
         lines.append(f"| lensfit | {f['wall_s']:.0f} | {f['cpu_s']:.0f} | "
-                     f"{f['peak_rss_mb']:.0f} | {f['n_fit']} sources, "
+                     f"{f['peak_rss_mb']:.0f} | {f['n_fit']} sources on "
+                     f"{f.get('threads', 1)} thread(s), "
                      f"{f['s_per_source']:.3f} s each, {f['n_flagged']} flagged |")
     if s:
         lines += ["", f"Weak-lensing sample (truth ≥ 50 µJy): completeness "
@@ -170,6 +221,17 @@ def markdown(r: dict, argv: list[str]) -> str:
                   f"SNR ≥ 10)."]
         cuts = (("50", "truth ≥ 50 µJy"),
                 ("all", "every truth source above the field's cut (is_wl)"))
+        b = rep.get("beam_match")
+        if b:
+            sb = b["summary"]
+            lines.append(f"With a match radius of half the detection beam "
+                         f"({b['radius_arcsec']:.2f}″ of a {b['beam_arcsec']:.2f}″ FWHM): "
+                         f"completeness "
+                         f"{sb['completeness']:.3f}, purity {sb['purity']:.4f} "
+                         f"({sb['n_true']}/{sb['n_det']}). Of the {b['unmatched_1arcsec']} "
+                         f"detections unmatched at 1″: {b['spurious']} spurious (no truth "
+                         f"source within half a beam), {b['blend']} blends (two or more), "
+                         f"{b['offset']} offset (one).")
         for name, what in cuts if "rmse_e1_50" in rep else ():
             lines.append(f"lensfit on the {rep[f'n_fitted_{name}']} matched, unflagged "
                          f"galaxies of {what} ({rep[f'n_truth_{name}']} in truth, "
@@ -190,9 +252,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--thresh-pix", type=float, default=5.0)
     p.add_argument("--thresh-isl", type=float, default=3.0)
     p.add_argument("--radius", type=float, default=1.0)
+    p.add_argument("--beam-arcsec", type=float, default=None,
+                   help="the detection image's beam FWHM, arcsec, for a catalogue without "
+                        "BMAJ/BMIN (the half-beam match of the report)")
     p.add_argument("--positions", choices=("detections", "truth"), default="detections",
                    help="lensfit at the detections (default) or at the truth positions of "
                         "every source above the field's cut (no seeds)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="numba threads of lensfit's passes over the samples (the same bits "
+                        "for any number)")
     p.add_argument("--child", choices=STAGES, help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.child:

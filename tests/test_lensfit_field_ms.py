@@ -400,3 +400,64 @@ def test_field_fit_without_extras_reports_the_same(tiny_cfg, tiny_coverage):
         assert (a.e1, a.e2, a.e1_err, a.e2_err, a.weight, a.flag) == \
             (b.e1, b.e2, b.e1_err, b.e2_err, b.weight, b.flag)
         assert "e1_mean" in a.extra and "e1_mean" not in b.extra
+
+
+# --- threads: the same bits for any number ----------------------------------------------
+
+_TWO_THREADS = pytest.mark.skipif(
+    __import__("numba").config.NUMBA_NUM_THREADS < 2,
+    reason="numba has one thread here (NUMBA_NUM_THREADS), so 1 and 2 cannot differ")
+
+
+@_TWO_THREADS
+def test_sample_kernels_are_the_same_bits_on_two_threads():
+    """Every prefix length, model count and share edge of the threaded loops: a sample's
+    result does not depend on which thread's share (vector body or remainder) it is in."""
+    from radioshear.methods.lensfit.field_facets import (
+        add_models, field_threads, rotate_samples, sum_cells)
+
+    rng = np.random.default_rng(20261215)
+    n = 200_003
+    resid = (rng.normal(size=n) + 1j * rng.normal(size=n)).astype(np.complex64) * 1e-3
+    wt = rng.uniform(0.5, 2.0, n).astype(np.float32) * 1e6
+    iuvw = rng.integers(-2**30, 2**30, (3, n)).astype(np.int32)
+    q, fold = np.array([7e-4, 7e-4, 1e-4]), rng.random(n) < 0.5
+    ptr = np.concatenate([[0], np.sort(rng.integers(0, n, 500)), [n]]).astype(np.int64)
+    runs = []
+    for threads in (1, 2):
+        got, r2 = [], np.random.default_rng(7)  # the same trials on each thread count
+        with field_threads(threads):
+            for _ in range(8):
+                facet = r2.normal(size=3) * 1e-3 * q
+                own = np.array([1e-4, r2.uniform(1e-12, 1e-10), 1.1, 0.9, 0.05])
+                own_dir = r2.normal(size=3) * 1e-7 * q
+                n_own, stop, c2 = (int(x) for x in r2.integers(n // 3, n, 3))
+                tmp = np.zeros((3, n), np.float32)
+                rotate_samples(resid, wt, iuvw, q, fold, facet, own, own_dir, n_own, stop, tmp)
+                out = np.zeros((501, 3))
+                sum_cells(ptr, 400, tmp, out)
+                res = resid.copy()
+                add_models(res, iuvw, q, np.array([own, own * [-1, 2, 1, 1, 1]]),
+                           np.array([facet, own_dir]), np.array([stop, c2], np.int64))
+                got.append((tmp, out, res))
+        runs.append(got)
+    for one, two in zip(*runs, strict=True):
+        for a, b in zip(one, two, strict=True):
+            np.testing.assert_array_equal(a, b)
+    assert np.any(runs[0][0][0] != 0) and np.any(runs[0][0][2] != resid)  # not a no-op
+
+
+@_TWO_THREADS
+def test_fit_field_is_the_same_bits_on_two_threads(tiny_coverage, method):
+    vis, lm, _ = _field(tiny_coverage, n=3)
+    one, two = (fit_field(vis, lm, method=method, threads=t) for t in (1, 2))
+    for a, b in zip(one, two, strict=True):
+        assert (a.e1, a.e2, a.e1_err, a.e2_err, a.flag) == (b.e1, b.e2, b.e1_err, b.e2_err,
+                                                            b.flag)
+
+
+@pytest.mark.parametrize("threads", [0, -1, 1.5, True, "2"])
+def test_bad_threads(tiny_coverage, threads):
+    vis, lm, _ = _field(tiny_coverage, noise=False)
+    with pytest.raises(ConfigError, match="fit_field.threads"):
+        fit_field(vis, lm, threads=threads)

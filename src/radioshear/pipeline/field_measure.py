@@ -88,7 +88,8 @@ class FieldMeasureRun:
     data_column, field_id, sigma
         As :func:`radioshear.io.ms.read_ms`.
     workers, scheduler, progress
-        As :func:`radioshear.pipeline.executor.run_tasks`.
+        As :func:`radioshear.pipeline.executor.run_tasks`; lensfit's field fit runs in
+        this process on ``workers`` numba threads (the same bits for any number).
     chunk : int or None
         Sources per image-method task (None: :data:`CHUNK_SOURCES`).
     overwrite : bool
@@ -272,12 +273,14 @@ def _lensfit_stage(run: FieldMeasureRun, work: Path, ident: str, state: dict) ->
     if not run.image_methods:  # the lean reader: lensfit's columns only
         res = fit_field_ms(run.ms, run.radec, data_column=run.data_column,
                            field_id=run.field_id, sigma=run.sigma, method=method,
-                           extras=False, separation=run.lensfit_separation, **run.seeds)
+                           extras=False, separation=run.lensfit_separation,
+                           threads=max(1, int(run.workers)), **run.seeds)
     else:
         ms = state["ms"] = _read_vis(run)
         l_, m_ = radec_to_lm(run.radec[:, 0], run.radec[:, 1], ms.ra_rad, ms.dec_rad)
         res = fit_field(ms.visibilities, np.stack([l_, m_], axis=1), method=method,
-                        extras=False, separation=run.lensfit_separation, **run.seeds)
+                        extras=False, separation=run.lensfit_separation,
+                        threads=max(1, int(run.workers)), **run.seeds)
     write_part(path, results_table(range(n), res), pid)
     return table_results(read_part(path, pid, list(range(n))))
 

@@ -144,6 +144,7 @@ class UnitTable:
         if missing:
             raise DataError(f"shear rows lack the column(s) {missing}")
         order = np.lexsort((-rows["sign"], rows["member"], rows["unit"], rows["field"]))
+        self._order = order
         r = {k: np.asarray(v)[order] for k, v in rows.items()}
         per = ring * n_signs
         n = len(r["field"])
@@ -179,6 +180,15 @@ class UnitTable:
         self.e_meas_max = np.where(self.ok, emod.max(axis=1), np.nan)
         self.n_images = n
         self.n_flagged = int((~good).sum())
+
+    def unit_mean(self, values) -> np.ndarray:
+        """Mean over each unit's images of a per-row quantity ``values`` (the rows' order),
+        shape (U,): a galaxy's SNR or size, to bin units by (:mod:`~radioshear.shear.bins`)."""
+        v = np.asarray(values, float)
+        if v.shape != self._order.shape:
+            raise DataError(f"unit_mean: {v.shape[0] if v.ndim else 0} values for "
+                            f"{self._order.size} rows")
+        return v[self._order].reshape(self.n_units, -1).mean(axis=1)
 
     def cut_variable(self, name: str) -> np.ndarray:
         return {"emax": self.g_int_mod, "emax_measured": self.e_meas_max,

@@ -20,68 +20,13 @@ import numpy as np
 from ...constants import ARCSEC_TO_RAD
 from ...errors import ConfigError
 from ..base import ShapeResult
+from .field_predict import predict_source, radec_to_lm
 from .field_samples import FieldSamples, SourceModel
 from .groups import check_separation
 from .method import LensFit
 from .params import LensfitParams
 
 __all__ = ["fit_field", "fit_field_ms", "radec_to_lm", "predict_source"]
-
-
-def radec_to_lm(ra_rad, dec_rad, ra0_rad: float, dec0_rad: float):
-    """Direction cosines (l East, m North) of ``(ra, dec)`` about the phase centre (SIN).
-
-    Parameters
-    ----------
-    ra_rad, dec_rad : float or ndarray
-        Positions, radians.
-    ra0_rad, dec0_rad : float
-        The phase centre, radians.
-
-    Returns
-    -------
-    l, m : ndarray
-    """
-    ra, dec = np.asarray(ra_rad, float), np.asarray(dec_rad, float)
-    da = ra - ra0_rad
-    l_ = np.cos(dec) * np.sin(da)
-    m_ = np.sin(dec) * np.cos(dec0_rad) - np.cos(dec) * np.sin(dec0_rad) * np.cos(da)
-    return l_, m_
-
-
-def predict_source(vis, params, l_rad: float, m_rad: float,
-                   pixel_rad: float | None = None) -> np.ndarray:
-    """Visibilities of the exponential ``params`` at ``(l, m)`` on the samples of ``vis``.
-
-    The model of :func:`~radioshear.observation.predict.predict_exponential` with the
-    w-term (:func:`~.kernels.predict_rows`).
-
-    Parameters
-    ----------
-    vis : Visibilities
-        ``uvw_m`` (nrow, 3) m, ``freq_hz`` (nchan,), ``vis`` (for its shape).
-    params : ndarray, shape (6,)
-        ``I0`` (Jy), ``ln(α / rad)``, ``g1``, ``g2`` (the position entries are unused).
-    l_rad, m_rad : float
-        Direction cosines of the source (l East, m North).
-    pixel_rad : float or None
-        Pixel scale of a pixel window to apply (None: none).
-
-    Returns
-    -------
-    ndarray, shape (nrow, nchan), complex128, Jy
-    """
-    from .kernels import predict_rows
-
-    out = np.zeros(np.shape(vis.vis) if np.ndim(vis.vis) == 2 else (len(vis.vis), 1),
-                   np.complex128)
-    t = (2.0 * math.pi * math.exp(params[1])) ** 2
-    nm1 = math.sqrt(max(1.0 - l_rad * l_rad - m_rad * m_rad, 0.0)) - 1.0
-    predict_rows(np.ascontiguousarray(vis.uvw_m, np.float64),
-                 np.ascontiguousarray(vis.freq_hz, np.float64), float(params[0]), t,
-                 float(params[2]), float(params[3]), float(l_rad), float(m_rad), nm1, out,
-                 0.0 if pixel_rad is None else float(pixel_rad))
-    return out
 
 
 def field_inputs(sources, phase_centre, method, n_iter, params) -> tuple[np.ndarray, LensFit]:
@@ -209,7 +154,8 @@ def _pixel(method: LensFit) -> float | None:
 def fit_field(vis, sources, *, phase_centre=None, method: LensFit | None = None,
               n_iter: int | None = None, params: LensfitParams | dict | None = None,
               flux_jy=None, scale_arcsec=None, auto_seed: bool = True,
-              extras: bool = True, separation: str = "subtract") -> list[ShapeResult]:
+              extras: bool = True, separation: str = "subtract",
+              threads: int = 1) -> list[ShapeResult]:
     """Fit several sources of one pointing, each on its own facet.
 
     RadioLensfit's faceting (Rivi et al. 2019).  The pointing is prepared once
@@ -268,6 +214,9 @@ def fit_field(vis, sources, *, phase_centre=None, method: LensFit | None = None,
         (:func:`~.groups.overlap_groups`) fitted jointly in the visibility domain
         (:func:`~.groups.refit_group`); its members report the joint ML shape and its
         marginal errors (``extra["group_size"]``).
+    threads : int
+        numba threads of the passes over the samples (:func:`~.field_facets.
+        field_threads`); the results are the same bits for any number.
 
     Returns
     -------
@@ -279,17 +228,20 @@ def fit_field(vis, sources, *, phase_centre=None, method: LensFit | None = None,
     ------
     ConfigError
         ``fit_field.sources``, ``.method``, ``.params``, ``.n_iter``, ``.flux_jy``,
-        ``.scale_arcsec``, ``.separation``: not valid.
+        ``.scale_arcsec``, ``.separation``, ``threads``: not valid.
     DataError
         The visibility arrays do not match, or none is usable.
     """
     src, method = field_inputs(sources, phase_centre, method, n_iter, params)
     check_separation(separation)
     seeds = _seeds(src, flux_jy, scale_arcsec)
-    field = FieldSamples.build(vis, method, _pixel(method))
-    if seeds is None and auto_seed and separation != "facet":
-        seeds = _auto_seeds(field, src, method)
-    return _fit_samples(field, src, method, seeds, n_iter, extras, separation)
+    from .field_facets import field_threads  # numba: imported on first use
+
+    with field_threads(threads):
+        field = FieldSamples.build(vis, method, _pixel(method))
+        if seeds is None and auto_seed and separation != "facet":
+            seeds = _auto_seeds(field, src, method)
+        return _fit_samples(field, src, method, seeds, n_iter, extras, separation)
 
 
 def fit_field_ms(path, sources, *, data_column: str = "DATA", field_id: int = 0,
@@ -297,7 +249,8 @@ def fit_field_ms(path, sources, *, data_column: str = "DATA", field_id: int = 0,
                  method: LensFit | None = None, n_iter: int | None = None,
                  params: LensfitParams | dict | None = None, flux_jy=None,
                  scale_arcsec=None, auto_seed: bool = True,
-                 extras: bool = True, separation: str = "subtract") -> list[ShapeResult]:
+                 extras: bool = True, separation: str = "subtract",
+                 threads: int = 1) -> list[ShapeResult]:
     """:func:`fit_field` on one field of a Measurement Set, read once.
 
     The MS is read by :func:`radioshear.io.ms.read_ms_lensfit` (only the columns lensfit
@@ -313,7 +266,7 @@ def fit_field_ms(path, sources, *, data_column: str = "DATA", field_id: int = 0,
     data_column, field_id, sigma
         As :func:`~radioshear.io.ms.read_ms` (``sigma="radiometer"`` or ``"scatter"`` for
         a Measurement Set whose noise column is zero, as RadioLensfit2's simulator writes).
-    method, n_iter, params, flux_jy, scale_arcsec, auto_seed, extras, separation
+    method, n_iter, params, flux_jy, scale_arcsec, auto_seed, extras, separation, threads
         As :func:`fit_field`.
 
     Raises
@@ -328,16 +281,19 @@ def fit_field_ms(path, sources, *, data_column: str = "DATA", field_id: int = 0,
     radec, method = field_inputs(sources, None, method, n_iter, params)
     check_separation(separation)
     seeds = _seeds(radec, flux_jy, scale_arcsec)  # validated here, placed below
-    ms = read_ms_lensfit(path, data_column=data_column, field_id=field_id, sigma=sigma)
-    l_, m_ = radec_to_lm(radec[:, 0], radec[:, 1], ms.ra_rad, ms.dec_rad)
-    src = np.stack([l_, m_], axis=1)
-    if seeds is not None:
-        seeds = _seeds(src, flux_jy, scale_arcsec)
-    field = FieldSamples.build(ms.visibilities, method, _pixel(method))
-    del ms  # the samples hold what the fits need
-    if seeds is None and auto_seed and separation != "facet":
-        seeds = _auto_seeds(field, src, method)
-    return _fit_samples(field, src, method, seeds, n_iter, extras, separation)
+    from .field_facets import field_threads  # numba: imported on first use
+
+    with field_threads(threads):  # checked before the MS is read
+        ms = read_ms_lensfit(path, data_column=data_column, field_id=field_id, sigma=sigma)
+        l_, m_ = radec_to_lm(radec[:, 0], radec[:, 1], ms.ra_rad, ms.dec_rad)
+        src = np.stack([l_, m_], axis=1)
+        if seeds is not None:
+            seeds = _seeds(src, flux_jy, scale_arcsec)
+        field = FieldSamples.build(ms.visibilities, method, _pixel(method))
+        del ms  # the samples hold what the fits need
+        if seeds is None and auto_seed and separation != "facet":
+            seeds = _auto_seeds(field, src, method)
+        return _fit_samples(field, src, method, seeds, n_iter, extras, separation)
 
 
 def _fit_samples(field: FieldSamples, src: np.ndarray, method: LensFit, seeds,

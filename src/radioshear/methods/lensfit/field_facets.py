@@ -9,6 +9,22 @@ residual (data minus every current model) is kept on the samples and changed by
 covers a prefix of the samples (``n``): the cells are stored by distance from the uv
 origin, and a source's signal lies in the inner cells (:class:`~.field_samples.FieldSamples`).
 
+Threads
+-------
+:func:`rotate_samples`, :func:`sum_cells` and :func:`add_models` split their samples (or
+cells) over numba's threads (``prange``; :func:`field_threads` sets how many).  No sum
+crosses samples and each cell is summed in its own order, so the bits are the same for
+any thread count, provided each sample's arithmetic is the same in a loop's vector body
+and in its scalar remainder, wherever a thread's share starts: the two loops are compiled
+with :data:`_EXACT_FASTMATH`, not full ``fastmath`` (with its reassociation and estimates
+a share's edge samples, one in 10⁶, moved by a float32 ulp between 1 and 2 threads;
+without them the threaded and a serial compilation agreed bit for bit on 40 random
+trials of a full track).  A test checks 1 against 2 threads.  On this 2-core machine two
+threads make a field's sample passes 2.3× faster.  numba's default (workqueue) threading
+layer must not be entered from two Python threads at once: radioshear's Dask workers are
+single-threaded processes; a ``dask worker --nthreads 2`` would need
+``NUMBA_THREADING_LAYER=omp``.
+
 Phases
 ------
 A sample's phase towards a direction ``s = (l, m, n - 1)`` is ``2π uvw·s``.  The uvw
@@ -24,13 +40,14 @@ libm).  The model amplitudes use ``u = iu q`` in single precision.  Sign convent
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import numba
 import numpy as np
 
 __all__ = ["sincos_turns", "grid_sorted", "swap_model", "add_models", "rotate_samples",
-           "sum_cells"]
+           "sum_cells", "field_threads"]
 
 
 #: Taylor coefficients of sin y / y and cos y in y² (y = π x, |x| ≤ 1/2, so |y| ≤ π/2):
@@ -40,6 +57,13 @@ _S3, _S5, _S7, _S9, _S11, _S13 = (-1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 
 _C2, _C4, _C6, _C8, _C10, _C12, _C14 = (-0.5, 1.0 / 24.0, -1.0 / 720.0, 1.0 / 40320.0,
                                         -1.0 / 3628800.0, 1.0 / 479001600.0,
                                         -1.0 / 87178291200.0)
+
+
+#: LLVM fast-math flags of the threaded loops (module docstring, Threads): no reciprocal or
+#: square-root estimates (``arcp``, ``afn``) and no reassociation, so a sample's result is
+#: the same bits in a vector body and a scalar remainder; FMA contraction is kept (the
+#: same in both).  As fast as full ``fastmath`` on this machine.
+_EXACT_FASTMATH = {"nnan", "ninf", "nsz", "contract"}
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -160,7 +184,8 @@ def _f32(x):
     return np.float32(x)
 
 
-@numba.njit(cache=True, nogil=True, fastmath=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, fastmath=_EXACT_FASTMATH, error_model="numpy",
+           parallel=True)
 def add_models(resid, iuvw, q, models, dirs, counts):
     """``resid += Σ_j models_j``, model ``j`` on the first ``counts[j]`` samples (no pixel
     window): one vectorised pass per model (two models in one pass are no faster: the
@@ -182,7 +207,7 @@ def add_models(resid, iuvw, q, models, dirs, counts):
         flux, t = _f32(models[j, 0]), _f32(models[j, 1])
         a, b, c = _f32(models[j, 2]), _f32(models[j, 3]), _f32(models[j, 4])
         l0, m0, n0 = dirs[j, 0], dirs[j, 1], dirs[j, 2]
-        for s in range(counts[j]):
+        for s in numba.prange(counts[j]):
             iu = iuvw[0, s]
             iv = iuvw[1, s]
             pi, pr = sincos_turns((iu * l0 + iv * m0) + iuvw[2, s] * n0)
@@ -194,7 +219,8 @@ def add_models(resid, iuvw, q, models, dirs, counts):
             resid[s] = complex(r.real + amp * _f32(pr), r.imag - amp * _f32(pi))
 
 
-@numba.njit(cache=True, nogil=True, fastmath=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, fastmath=_EXACT_FASTMATH, error_model="numpy",
+           parallel=True)
 def rotate_samples(resid, wt, iuvw, q, fold, facet, own, own_dir, n_own, n, tmp):
     """Stage one of a facet's sums (:func:`sum_cells` is stage two), one long loop that
     vectorises: per sample ``w Re d``, ``w Im d``, ``w |d|²`` of the residual rotated to
@@ -208,7 +234,7 @@ def rotate_samples(resid, wt, iuvw, q, fold, facet, own, own_dir, n_own, n, tmp)
     qu, qv = _f32(q[0]), _f32(q[1])
     _one = np.float32(1.0)
     _zero = np.float32(0.0)
-    for s in range(n):
+    for s in numba.prange(n):
         iu = iuvw[0, s]
         iv = iuvw[1, s]
         iw = iuvw[2, s]
@@ -238,10 +264,10 @@ def rotate_samples(resid, wt, iuvw, q, fold, facet, own, own_dir, n_own, n, tmp)
         tmp[2, s] = ws * (dre * dre + dim * dim)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, parallel=True)
 def sum_cells(ptr, n_cell, tmp, out):
     """Stage two: ``out[k] = Σ tmp[:, ptr[k]:ptr[k+1]]`` in double precision, ``k < n_cell``."""
-    for k in range(n_cell):
+    for k in numba.prange(n_cell):
         s0 = 0.0
         s1 = 0.0
         s2 = 0.0
@@ -252,3 +278,20 @@ def sum_cells(ptr, n_cell, tmp, out):
         out[k, 0] = s0
         out[k, 1] = s1
         out[k, 2] = s2
+
+
+@contextlib.contextmanager
+def field_threads(threads: int = 1, name: str = "fit_field.threads"):
+    """Run the block with ``threads`` numba threads in this Python thread (at most
+    numba's ``NUMBA_NUM_THREADS``), the previous count restored afterwards; a
+    :class:`~radioshear.errors.ConfigError` naming ``name`` unless a positive integer."""
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+        from ...errors import ConfigError
+
+        raise ConfigError(name, threads, "a positive integer")
+    old = numba.get_num_threads()
+    numba.set_num_threads(int(min(threads, numba.config.NUMBA_NUM_THREADS)))
+    try:
+        yield
+    finally:
+        numba.set_num_threads(old)
