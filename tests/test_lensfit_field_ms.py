@@ -414,7 +414,11 @@ def test_sample_kernels_are_the_same_bits_on_two_threads():
     """Every prefix length, model count and share edge of the threaded loops: a sample's
     result does not depend on which thread's share (vector body or remainder) it is in."""
     from radioshear.methods.lensfit.field_facets import (
-        add_models, field_threads, rotate_samples, sum_cells)
+        add_models,
+        field_threads,
+        rotate_samples,
+        sum_cells,
+    )
 
     rng = np.random.default_rng(20261215)
     n = 200_003
