@@ -558,3 +558,21 @@ def test_params_reach_the_fit(cov):
         fit_field(vis, [(0.0, 0.0)], method=coarse, params=DEFAULT_PARAMS)
     a = fit_field(vis, [(0.0, 0.0)], params={"lm_max_iter": 1}, n_iter=1)[0]
     assert a.extra["ml_iterations"] == 1
+
+
+def test_initial_guess_with_a_size_prior_stays_in_its_support(cov):
+    """MAP round fit (the field's auto seeds): equal to the ML node where the prior is
+    broad, and inside the prior's support where the data would take it beyond."""
+    inst, c, _ = cov
+    m = LensFit(pixel_window=None)
+    big = dict(GAL, scale_arcsec=3.0, g1=0.0, g2=0.0)
+    for gal, inside in ((dict(GAL, g1=0.0, g2=0.0), True), (big, False)):
+        cells = m.reduce(_vis(cov, predict_exponential(c.uvw_m, inst.freq_hz, **gal)))
+        ml = initial_guess(cells)
+        mp = initial_guess(cells, size_prior=m.size)
+        la_true = math.log(gal["scale_arcsec"] * ARCSEC_TO_RAD)
+        assert abs(ml[1] - la_true) < 0.15  # a scan node near the truth (ratio 1.3)
+        if inside:
+            np.testing.assert_array_equal(mp, ml)
+        else:
+            assert m.size.lo <= mp[1] <= m.size.hi < ml[1]

@@ -96,6 +96,15 @@ AUTO_SEED_SWEEPS = 3
 #: ``benchmarks/results/field40``).
 AUTO_SEED_HIGHPASS = 1.0
 
+#: The round fits of :func:`_auto_seeds` maximise the posterior with the method's size
+#: prior (:func:`~.fit.initial_guess` ``size_prior``) instead of the likelihood.  In the
+#: dense 3′ fields of the field-shear runs (≈ 100 sources, 70 of them 5-18 µJy, fitted
+#: with the weak-lensing ones), a third of the ML round seeds ran to the scan's largest
+#: scale length (3.3″) with up to 10× their flux, and their subtraction spoiled their
+#: neighbours: RMSE 2.1-2.4× isolated, where seeds of the true flux and size gave 1.0×
+#: (issue 16, ``benchmarks/results/fieldshear``).
+AUTO_SEED_PRIOR = True
+
 
 def _round_fit(field: FieldSamples, l0: float, m0: float, own, method: LensFit,
                k_cut: float = 0.0):
@@ -107,7 +116,8 @@ def _round_fit(field: FieldSamples, l0: float, m0: float, own, method: LensFit,
     cells = field.cells(l0, m0, own)
     if k_cut > 0.0:
         cells = cells.subset(np.hypot(cells.u, cells.v) > k_cut, np.ones(cells.au.size, bool))
-    p = initial_guess(cells, params=method.params) if cells.n_cells else None
+    prior = method.size if AUTO_SEED_PRIOR else None
+    p = initial_guess(cells, params=method.params, size_prior=prior) if cells.n_cells else None
     if p is None or not (np.all(np.isfinite(p[:2])) and p[0] > 0):
         return None
     return SourceModel(float(p[0]), float(p[1]), 0.0, 0.0, l0, m0)

@@ -115,13 +115,20 @@ def node_statistics(cells: Cells, dre, g1, g2, t) -> np.ndarray:
     return out
 
 
-def initial_guess(cells: Cells, *, params: LensfitParams = DEFAULT_PARAMS):
+def initial_guess(cells: Cells, *, params: LensfitParams = DEFAULT_PARAMS, size_prior=None):
     """Best ``(I0, ln α)`` of a round source at the phase centre (profile-likelihood scan).
+
+    Over the scan of ln α the flux is profiled out (``I0 = B/C``, ``χ² = χ²₀ − B²/C``); the
+    scan's best node maximises ``B²/C`` (ML), or with ``size_prior`` (a
+    :class:`~.priors.SizePrior`) the posterior ``B²/(2C) + ln p(ln α | I0)`` (MAP: at low
+    SNR the ML round fit of a source among neighbours often runs to the scan's largest α
+    with a flux many times its own, issue 16).
 
     Returns
     -------
     ndarray, shape (6,), or None
-        ``(I0, ln α, 0, 0, 0, 0)``; None when no scale length gives a positive flux.
+        ``(I0, ln α, 0, 0, 0, 0)``; None when no scale length gives a positive flux (or,
+        with a prior, a finite posterior).
     """
     la = np.linspace(math.log(params.alpha_fit_min_arcsec * SCAN_MARGIN * ARCSEC_TO_RAD),
                      math.log(params.alpha_fit_max_arcsec / SCAN_MARGIN * ARCSEC_TO_RAD),
@@ -130,6 +137,10 @@ def initial_guess(cells: Cells, *, params: LensfitParams = DEFAULT_PARAMS):
     s = node_statistics(cells, cells.data.real, np.zeros(1), np.zeros(1), t[None, :])
     b, c = s[0, 0], s[1, 0]
     gain = np.where(b > 0, b * b / np.maximum(c, 1e-300), -np.inf)
+    if size_prior is not None:
+        flux = np.where(b > 0, b / np.maximum(c, 1e-300), 1e-300)
+        with np.errstate(invalid="ignore"):
+            gain = 0.5 * gain + size_prior.logpdf(la, flux)
     k = int(np.argmax(gain))
     if not np.isfinite(gain[k]):
         return None
