@@ -80,7 +80,12 @@ def _seeds(src: np.ndarray, flux_jy, scale_arcsec) -> list | None:
 
 #: Gauss-Seidel sweeps of round fits that refine the data's own seed models
 #: (:func:`_auto_seeds`): each source's round fit on the residual of all the others.
-AUTO_SEED_SWEEPS = 3
+#: 6: on one sky of fields 0-3 of the field-shear seed 1616 (≈ 100 sources each, with
+#: :data:`AUTO_SEED_PRIOR`), the weak-lensing galaxies' RMSE in the field against isolated
+#: was 1.69/1.29 with 3 sweeps, 1.03/1.08 with 6, 1.02/1.07 with 10 (and 1.35/1.16 with
+#: 3 seed sweeps but 6 ML sweeps); the 40″ fields are unchanged (seeds 41-44, issue 16,
+#: ``benchmarks/results/fieldshear/diag-seeds-1616.md``).
+AUTO_SEED_SWEEPS = 6
 
 #: The first round fits of :func:`_auto_seeds` use only the cells with ``|k| >
 #: AUTO_SEED_HIGHPASS / d``, ``d`` the distance to the nearest other source beyond the
@@ -210,8 +215,9 @@ def fit_field(vis, sources, *, phase_centre=None, method: LensFit | None = None,
         for the round seed models (both or neither).
     auto_seed : bool
         Without a catalogue's fluxes and sizes, find the round seed models from the data
-        (each source's round profile-likelihood fit on its facet of the unsubtracted
-        field, all before any is subtracted); False: start from an empty sky model (the
+        (each source's round fit, the posterior with the size prior, on its facet of the
+        unsubtracted field, all before any is subtracted, then refined in
+        :data:`AUTO_SEED_SWEEPS` sweeps); False: start from an empty sky model (the
         behaviour before, whose first fits swallow close neighbours).
     extras : bool
         False: skip what only fills ``extra`` (:meth:`LensFit.fit_cells`: the posterior,
