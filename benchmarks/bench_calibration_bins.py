@@ -44,20 +44,26 @@ def _fmt(b: dict, scale: float, key: str) -> str:
     return " | ".join(f"{scale * v[i]:+.2f} ± {scale * e[i]:.2f}" for i in (0, 1))
 
 
-def table(rows: dict, by: str, n_bins: int, seed: int, n_boot: int) -> list[str]:
+def bins(rows: dict, by: str, n_bins: int, seed: int, n_boot: int) -> tuple[list, list]:
+    """Calibrated and uncalibrated :func:`bias_in_bins` of ``by``: the full sample first,
+    then ``n_bins`` equal-count bins of the units' mean ``by``."""
     from radioshear.shear.bins import bias_in_bins, quantile_edges
     from radioshear.shear.estimators import RESPONSE_COLUMNS, unit_table
 
     raw = {k: v for k, v in rows.items() if k not in RESPONSE_COLUMNS}
     edges = quantile_edges(unit_table(rows, ring=2, protocol="paired-noise")
                            .unit_mean(rows[by]), n_bins)
+    full = [float(np.min(edges)), float(np.max(edges))]
+    kw = {"n_boot": n_boot, "seed": seed}
+    cal = bias_in_bins(rows, by, full, **kw) + bias_in_bins(rows, by, edges, **kw)
+    unc = bias_in_bins(raw, by, full, **kw) + bias_in_bins(raw, by, edges, **kw)
+    return cal, unc
+
+
+def table(by: str, cal: list, unc: list) -> list[str]:
+    """The Markdown table of :func:`bins`' output."""
     lines = [f"| {by} bin | median | galaxies | M₁ (1e-3) | M₂ (1e-3) | C₁ (1e-4) | "
              f"C₂ (1e-4) | uncalibrated M₁ | uncalibrated M₂ |", "|---" * 9 + "|"]
-    full = (np.min(edges), np.max(edges))
-    cal = bias_in_bins(rows, by, [*full], n_boot=n_boot, seed=seed)
-    unc = bias_in_bins(raw, by, [*full], n_boot=n_boot, seed=seed)
-    cal += bias_in_bins(rows, by, edges, n_boot=n_boot, seed=seed)
-    unc += bias_in_bins(raw, by, edges, n_boot=n_boot, seed=seed)
     for i, (b, u) in enumerate(zip(cal, unc, strict=True)):
         name = "all" if i == 0 else f"{b['lo']:.3g}–{b['hi']:.3g}"
         lines.append(f"| {name} | {b['median']:.3g} | {b['n_galaxies']} | {_fmt(b, 1e3, 'M')} "
@@ -81,15 +87,12 @@ def main(argv=None) -> int:
     print(f"Command: `python benchmarks/bench_calibration_bins.py --rows {' '.join(a.rows)} "
           f"--by {' '.join(a.by)} --bins {a.bins} --seed {a.seed}`; M calibrated by each "
           f"bin's own mean response; errors: field bootstrap.\n")
+    doc = {}
     for by in a.by:
-        print("\n".join(table(rows, by, a.bins, a.seed, a.bootstrap)) + "\n")
+        cal, unc = bins(rows, by, a.bins, a.seed, a.bootstrap)
+        print("\n".join(table(by, cal, unc)) + "\n")
+        doc[by] = cal[1:]  # the bins, calibrated
     if a.json:
-        from radioshear.shear.bins import bias_in_bins, quantile_edges
-        from radioshear.shear.estimators import unit_table
-
-        tab = unit_table(rows, ring=2, protocol="paired-noise")
-        doc = {by: bias_in_bins(rows, by, quantile_edges(tab.unit_mean(rows[by]), a.bins),
-                                n_boot=a.bootstrap, seed=a.seed) for by in a.by}
         with open(a.json, "w") as fh:
             json.dump(doc, fh, indent=1)
     return 0

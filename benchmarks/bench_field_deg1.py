@@ -115,7 +115,7 @@ def report_stage(a) -> dict:
                                             det_snr=det["flux_jy"] / det["flux_err_jy"])}
         beam = _beam_arcsec(a, det)
         if beam:
-            out["beam_match"] = beam_match(det, truth, beam)
+            out["beam_match"] = beam_match(det, truth, beam, m)
         return out
     shapes = Table.read(a.dir / _shapes(a))
     det = Table.read(a.dir / "deg1-det.fits") if a.positions == "detections" else shapes
@@ -128,7 +128,7 @@ def report_stage(a) -> dict:
                           det_snr=det["flux_jy"] / det["flux_err_jy"])
     out = {"summary": s}
     if a.positions == "detections" and beam:
-        out["beam_match"] = beam_match(det, truth, beam)
+        out["beam_match"] = beam_match(det, truth, beam, m)
     # lensfit on the matched galaxies: truth >= 50 uJy, and every source above the
     # field's weak-lensing cut (truth's is_wl), one detection each
     cuts = {"50": np.asarray(truth["flux_jy"]) >= 50e-6,
@@ -158,16 +158,17 @@ def _beam_arcsec(a, det) -> float | None:
     return None
 
 
-def beam_match(det, truth, beam_arcsec: float) -> dict:
+def beam_match(det, truth, beam_arcsec: float, narrow) -> dict:
     """Purity of the weak-lensing detections with a match radius of half the detection
     beam's FWHM (the 1″ default is 1.6 FWHM of the full-resolution beam, but a fifth of the
-    tapered one's), and what the detections unmatched at 1″ are: ``spurious`` (no truth
-    source within half a beam), ``blend`` (two or more within it), ``offset`` (one)."""
+    tapered one's), and what the detections unmatched by ``narrow`` (the report's match at
+    ``--radius``) are: ``spurious`` (no truth source within half a beam), ``blend`` (two or
+    more within it), ``offset`` (one)."""
     from astropy import units as u
     from astropy.coordinates import SkyCoord
 
     from radioshear.detection import match_to_truth
-    from radioshear.detection.match import MATCH_RADIUS_ARCSEC, detection_summary
+    from radioshear.detection.match import detection_summary
 
     radius = 0.5 * beam_arcsec
     snr = det["flux_jy"] / det["flux_err_jy"]
@@ -175,9 +176,7 @@ def beam_match(det, truth, beam_arcsec: float) -> dict:
                        truth_flux_jy=truth["flux_jy"], radius_arcsec=radius)
     s = detection_summary(m, truth_flux_jy=truth["flux_jy"], det_flux_jy=det["flux_jy"],
                           det_snr=snr)
-    m1 = match_to_truth(det["ra_deg"], det["dec_deg"], truth["ra_deg"], truth["dec_deg"],
-                        radius_arcsec=MATCH_RADIUS_ARCSEC)
-    sel = (np.asarray(det["flux_jy"]) >= 50e-6) & (np.asarray(snr) >= 10) & ~m1.det_true
+    sel = (np.asarray(det["flux_jy"]) >= 50e-6) & (np.asarray(snr) >= 10) & ~narrow.det_true
     dc = SkyCoord(det["ra_deg"][sel] * u.deg, det["dec_deg"][sel] * u.deg)
     tc = SkyCoord(truth["ra_deg"] * u.deg, truth["dec_deg"] * u.deg)
     near = np.bincount(tc.search_around_sky(dc, radius * u.arcsec)[0], minlength=int(sel.sum()))

@@ -20,10 +20,10 @@ with :data:`_EXACT_FASTMATH`, not full ``fastmath`` (with its reassociation and 
 a share's edge samples, one in 10⁶, moved by a float32 ulp between 1 and 2 threads;
 without them the threaded and a serial compilation agreed bit for bit on 40 random
 trials of a full track).  A test checks 1 against 2 threads.  On this 2-core machine two
-threads make a field's sample passes 2.3× faster.  numba's default (workqueue) threading
-layer must not be entered from two Python threads at once: radioshear's Dask workers are
-single-threaded processes; a ``dask worker --nthreads 2`` would need
-``NUMBA_THREADING_LAYER=omp``.
+threads make a field's sample passes 2.4× faster (400,000 samples: 6.2 → 2.6 ms).
+numba's default (workqueue) threading layer must not be entered from two Python threads
+at once: radioshear's Dask workers are single-threaded processes; a ``dask worker
+--nthreads 2`` would need ``NUMBA_THREADING_LAYER=omp``.
 
 Phases
 ------
