@@ -262,7 +262,7 @@ def measure(ms_path: Path, truth_path: Path, n_iter: int | None, reference: bool
     if separation == "facet":
         seeds = None
     elif seeding == "auto":
-        from radioshear.methods.lensfit.field import _auto_seeds
+        from radioshear.methods.lensfit.field_seeds import auto_seeds as _auto_seeds
 
         seeds = _auto_seeds(field, src, method)
     else:

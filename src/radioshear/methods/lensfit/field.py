@@ -21,7 +21,9 @@ from ...constants import ARCSEC_TO_RAD
 from ...errors import ConfigError
 from ..base import ShapeResult
 from .field_predict import predict_source, radec_to_lm
+from .field_profiles import restore_profile, subtract_profile
 from .field_samples import FieldSamples, SourceModel
+from .field_seeds import auto_seeds
 from .groups import check_separation
 from .method import LensFit
 from .params import LensfitParams
@@ -78,89 +80,6 @@ def _seeds(src: np.ndarray, flux_jy, scale_arcsec) -> list | None:
     return [SourceModel.round(f, a, lm[0], lm[1]) for f, a, lm in zip(*out, src, strict=True)]
 
 
-#: Gauss-Seidel sweeps of round fits that refine the data's own seed models
-#: (:func:`_auto_seeds`): each source's round fit on the residual of all the others.
-#: 6: on one sky of fields 0-3 of the field-shear seed 1616 (≈ 100 sources each, with
-#: :data:`AUTO_SEED_PRIOR`), the weak-lensing galaxies' RMSE in the field against isolated
-#: was 1.69/1.29 with 3 sweeps, 1.03/1.08 with 6, 1.02/1.07 with 10 (and 1.35/1.16 with
-#: 3 seed sweeps but 6 ML sweeps); the 40″ fields are unchanged (seeds 41-44, issue 16,
-#: ``benchmarks/results/fieldshear/diag-seeds-1616.md``).
-AUTO_SEED_SWEEPS = 6
-
-#: The first round fits of :func:`_auto_seeds` use only the cells with ``|k| >
-#: AUTO_SEED_HIGHPASS / d``, ``d`` the distance to the nearest other source beyond the
-#: footprint of the largest (``groups.GROUP_LINK_ALPHA`` times the size prior's
-#: ``alpha_max``: a closer one overlaps, and a cut at ``1/d`` would leave no signal).  A
-#: neighbour at ``d`` enters a source's facet with the phase ``2π k·d``: over an annulus
-#: of radius ``k`` its overlap with the source's model goes as ``J0(2π k d)``, coherent
-#: inside ``k d ≈ 0.38`` (J0's first zero) and below 0.3 in amplitude, oscillating, beyond
-#: ``k d = 1``.  The SKA-Mid core weights the shortest baselines most, so on every cell
-#: 50 sources 40″ apart inflate each other's first fits 1.5-5× in flux (every scale
-#: length at the scan's top); beyond ``1/d`` they are within 0.8-2.2× (issue 16), which
-#: the sweeps then settle (chosen on validation fields, seeds 41, 42, 44:
-#: ``benchmarks/results/field40``).
-AUTO_SEED_HIGHPASS = 1.0
-
-#: The round fits of :func:`_auto_seeds` maximise the posterior with the method's size
-#: prior (:func:`~.fit.initial_guess` ``size_prior``) instead of the likelihood.  In the
-#: dense 3′ fields of the field-shear runs (≈ 100 sources, 70 of them 5-18 µJy, fitted
-#: with the weak-lensing ones), a third of the ML round seeds ran to the scan's largest
-#: scale length (3.3″) with up to 10× their flux, and their subtraction spoiled their
-#: neighbours: RMSE 2.1-2.4× isolated, where seeds of the true flux and size gave 1.0×
-#: (issue 16, ``benchmarks/results/fieldshear``).
-AUTO_SEED_PRIOR = True
-
-
-def _round_fit(field: FieldSamples, l0: float, m0: float, own, method: LensFit,
-               k_cut: float = 0.0):
-    """The round model (profile-likelihood flux and scale length, :func:`~.fit.
-    initial_guess`) of the source at ``(l0, m0)`` on its facet of the residual plus
-    ``own``, on the cells with ``|k| > k_cut`` (wavelengths); None where none is found."""
-    from .fit import initial_guess
-
-    cells = field.cells(l0, m0, own)
-    if k_cut > 0.0:
-        cells = cells.subset(np.hypot(cells.u, cells.v) > k_cut, np.ones(cells.au.size, bool))
-    prior = method.size if AUTO_SEED_PRIOR else None
-    p = initial_guess(cells, params=method.params, size_prior=prior) if cells.n_cells else None
-    if p is None or not (np.all(np.isfinite(p[:2])) and p[0] > 0):
-        return None
-    return SourceModel(float(p[0]), float(p[1]), 0.0, 0.0, l0, m0)
-
-
-def _auto_seeds(field: FieldSamples, src: np.ndarray, method: LensFit) -> list:
-    """Round seed models found from the data, without a catalogue's fluxes and sizes.
-
-    First each source's round fit on its facet of the unsubtracted field, on the cells
-    beyond :data:`AUTO_SEED_HIGHPASS` over its nearest non-overlapping neighbour's
-    distance (all before
-    any is subtracted, so no source is swallowed by whichever is fitted first; the short
-    baselines, where every neighbour adds coherently, left out); then
-    :data:`AUTO_SEED_SWEEPS` Gauss-Seidel sweeps, each source refitted round on the
-    residual of all the others' current seeds.  The field's residual is left as it was
-    (the seeds are added back)."""
-    from .groups import GROUP_LINK_ALPHA, nearest_neighbour
-
-    pos = [(float(l0), float(m0)) for l0, m0 in src]
-    k_cut = AUTO_SEED_HIGHPASS / nearest_neighbour(
-        src, GROUP_LINK_ALPHA * method.size.alpha_max_rad)
-    seeds = [_round_fit(field, l0, m0, None, method, float(k)) for (l0, m0), k
-             in zip(pos, k_cut, strict=True)]
-    have = [m for m in seeds if m is not None]
-    field.add(have, [-1.0] * len(have))
-    for _ in range(AUTO_SEED_SWEEPS):
-        for k, (l0, m0) in enumerate(pos):
-            new = _round_fit(field, l0, m0, seeds[k], method)
-            swap = [m for m in (seeds[k], new) if m is not None]
-            signs = ([1.0] if seeds[k] is not None else []) + ([-1.0] if new is not None
-                                                               else [])
-            field.add(swap, signs)
-            seeds[k] = new
-    have = [m for m in seeds if m is not None]
-    field.add(have, [1.0] * len(have))
-    return seeds
-
-
 def _pixel(method: LensFit) -> float | None:
     pw = method.options["pixel_window"]
     return pw * ARCSEC_TO_RAD if isinstance(pw, (int, float)) else None
@@ -179,7 +98,9 @@ def fit_field(vis, sources, *, phase_centre=None, method: LensFit | None = None,
     A source's facet is the field's residual plus the source's own current model,
     phase-rotated to it (with the w-term) and reduced to cells in one pass over the
     samples.  Every sweep over the sources but the last fits each source's ML shape on its
-    facet and replaces its model in the residual (Gauss-Seidel; the next sweep's facet is
+    facet and replaces its model in the residual (Gauss-Seidel, brightest seed first:
+    :data:`SWEEP_ORDER`; a bright source's exponential is replaced in the residual by its
+    profile's expansion, :mod:`~.field_profiles`; the next sweep's facet is
     centred at the fitted position, so these fits are not re-gridded; a model none of
     whose ML parameters moved by ``params.field_tol`` of its error stays as it was); these
     sweeps stop early once no ML parameter moved by more than that in a sweep.  Each
@@ -214,11 +135,12 @@ def fit_field(vis, sources, *, phase_centre=None, method: LensFit | None = None,
         The catalogue's flux (Jy) and exponential scale length (arcsec) of each source,
         for the round seed models (both or neither).
     auto_seed : bool
-        Without a catalogue's fluxes and sizes, find the round seed models from the data
-        (each source's round fit, the posterior with the size prior, on its facet of the
-        unsubtracted field, all before any is subtracted, then refined in
-        :data:`AUTO_SEED_SWEEPS` sweeps); False: start from an empty sky model (the
-        behaviour before, whose first fits swallow close neighbours).
+        Without a catalogue's fluxes and sizes, find the seed models from the data
+        (:func:`~.field_seeds.auto_seeds`: round fits, the posterior with the size prior,
+        found brightest first on the residual of the brighter ones, elliptical for a
+        bright source, refined in :data:`~.field_seeds.AUTO_SEED_SWEEPS` sweeps); False:
+        start from an empty sky model (the behaviour before, whose first fits swallow
+        close neighbours).
     extras : bool
         False: skip what only fills ``extra`` (:meth:`LensFit.fit_cells`: the posterior,
         with the ML estimator); e1, e2, errors, weight and flag are the same.
@@ -253,11 +175,12 @@ def fit_field(vis, sources, *, phase_centre=None, method: LensFit | None = None,
     seeds = _seeds(src, flux_jy, scale_arcsec)
     from .field_facets import field_threads  # numba: imported on first use
 
+    profiles: list = []  # the auto seeds' expansions (field_profiles)
     with field_threads(threads):
         field = FieldSamples.build(vis, method, _pixel(method))
         if seeds is None and auto_seed and separation != "facet":
-            seeds = _auto_seeds(field, src, method)
-        return _fit_samples(field, src, method, seeds, n_iter, extras, separation)
+            seeds = auto_seeds(field, src, method, profiles)
+        return _fit_samples(field, src, method, seeds, n_iter, extras, separation, profiles)
 
 
 def fit_field_ms(path, sources, *, data_column: str = "DATA", field_id: int = 0,
@@ -299,6 +222,7 @@ def fit_field_ms(path, sources, *, data_column: str = "DATA", field_id: int = 0,
     seeds = _seeds(radec, flux_jy, scale_arcsec)  # validated here, placed below
     from .field_facets import field_threads  # numba: imported on first use
 
+    profiles: list = []  # the auto seeds' expansions (field_profiles)
     with field_threads(threads):  # checked before the MS is read
         ms = read_ms_lensfit(path, data_column=data_column, field_id=field_id, sigma=sigma)
         l_, m_ = radec_to_lm(radec[:, 0], radec[:, 1], ms.ra_rad, ms.dec_rad)
@@ -308,14 +232,31 @@ def fit_field_ms(path, sources, *, data_column: str = "DATA", field_id: int = 0,
         field = FieldSamples.build(ms.visibilities, method, _pixel(method))
         del ms  # the samples hold what the fits need
         if seeds is None and auto_seed and separation != "facet":
-            seeds = _auto_seeds(field, src, method)
-        return _fit_samples(field, src, method, seeds, n_iter, extras, separation)
+            seeds = auto_seeds(field, src, method, profiles)
+        return _fit_samples(field, src, method, seeds, n_iter, extras, separation, profiles)
+
+
+#: The order of the ML sweeps over the sources: ``"flux"``, the brightest seed first
+#: (peeling: a bright source's elliptical fit replaces its round seed before its
+#: neighbours are fitted on the residual), or ``"catalogue"``.
+SWEEP_ORDER = "flux"
+
+
+def sweep_order(models) -> np.ndarray:
+    """Indices of the sources in the order of an ML sweep (:data:`SWEEP_ORDER`): by
+    decreasing seed flux (sources without a seed last; ties in catalogue order)."""
+    n = len(models)
+    if SWEEP_ORDER == "catalogue":
+        return np.arange(n)
+    flux = np.array([m.flux_jy if m is not None else -np.inf for m in models], float)
+    return np.argsort(-flux, kind="stable")
 
 
 def _fit_samples(field: FieldSamples, src: np.ndarray, method: LensFit, seeds,
                  n_iter: int | None, extras: bool = True,
-                 separation: str = "subtract") -> list[ShapeResult]:
-    """The sweeps of :func:`fit_field` over a prepared field (its docstring)."""
+                 separation: str = "subtract", profiles=None) -> list[ShapeResult]:
+    """The sweeps of :func:`fit_field` over a prepared field (its docstring);
+    ``profiles``: the seeds' expansions (:func:`~.field_seeds.auto_seeds`)."""
     n = len(src)
     if separation == "facet":  # the data as they are, each source once
         seeds, n_iter = None, 1
@@ -325,13 +266,19 @@ def _fit_samples(field: FieldSamples, src: np.ndarray, method: LensFit, seeds,
     fitted = np.zeros(n, bool)
     sd = np.full(n, np.nan)  # ML error of ln α (NaN: none yet)
     spent = np.zeros(n)
+    extra = list(profiles) if profiles else [[] for _ in range(n)]  # field_profiles
+    for comps in extra:
+        field.add(comps, [-1.0] * len(comps))
+    order = sweep_order(models)
     for _ in range(n_iter - 1):  # ML sweeps (Gauss-Seidel), until the shapes settle
         moved = 0.0
-        for j in range(n):
+        for j in order:
             t0 = time.perf_counter()
+            restore_profile(field, extra[j])
             new, step, sd_j = _ml_sweep_one(field, method, src[j], models[j], fitted[j], sd[j])
             if new is not None:
                 models[j], fitted[j], sd[j] = new, True, sd_j
+            extra[j] = subtract_profile(field, models[j])
             moved = max(moved, step)
             spent[j] += time.perf_counter() - t0
         if moved < method.params.field_tol:
@@ -344,8 +291,10 @@ def _fit_samples(field: FieldSamples, src: np.ndarray, method: LensFit, seeds,
     fits = []
     for j in range(n):  # the full fits, on the models of the last sweep (Jacobi)
         t0 = time.perf_counter()
+        restore_profile(field, extra[j])  # its own fit sees all of its data
         fr = _full_fit(field, method, _centre(src[j], models[j], fitted[j]), models[j], sd[j],
                        extras)
+        restore_profile(field, [dataclasses.replace(c, flux_jy=-c.flux_jy) for c in extra[j]])
         spent[j] += time.perf_counter() - t0
         fits.append(dataclasses.replace(fr.result, seconds=float(spent[j])))
     if joint:

@@ -8,7 +8,8 @@ covariances) is summed once (:func:`cell_geometry`).  :func:`signal_count` finds
 cells that hold a model's signal, :func:`energy_tail` the χ² of the samples a facet
 leaves out.  The per-source passes (a facet's sums, the models in the residual) are
 :mod:`~.field_facets`; the joint normal equations of a group of sources on one facet
-are :func:`group_normal_equations`.
+are :func:`group_normal_equations`; the radial basis of a bright source's profile
+(:mod:`~.field_profiles`) is :func:`profile_values`.
 """
 
 from __future__ import annotations
@@ -18,10 +19,11 @@ import math
 import numba
 import numpy as np
 
-from .kernels import _term
+from .kernels import _abc, _term, _value
 
 __all__ = ["assign_cells", "cell_geometry", "energy_tail", "counting_order",
-           "signal_count", "gather_samples", "max_abs_finite", "group_normal_equations"]
+           "signal_count", "gather_samples", "max_abs_finite", "group_normal_equations",
+           "profile_values"]
 
 _TWO_PI = 2.0 * math.pi
 _C_LIGHT = 299_792_458.0  # m/s, == constants.SPEED_OF_LIGHT (kept local for numba)
@@ -365,3 +367,27 @@ def group_normal_equations(u, v, cuu, cuv, cvv, pw, w, dre, dim, aptr, au, av, a
             jtj[p, q] = jtj[q, p]
     return chi2
 
+
+
+@numba.njit(cache=True, nogil=True)
+def profile_values(u, v, cuu, cuv, cvv, pw, aptr, au, av, apw, g1, g2, t, out):
+    """Cell models ``P f̄(k)`` of unit-flux exponentials at the facet centre, one per
+    scale length (the model of :func:`~.kernels.node_sums`, alias terms included).
+
+    Parameters
+    ----------
+    u, v, cuu, cuv, cvv, pw, aptr, au, av, apw : ndarray
+        The cells (:class:`~.cells.Cells`).
+    g1, g2 : float
+        Reduced shear of every profile.
+    t : ndarray, shape (nt,)
+        ``(2π α)²`` of each profile, rad².
+    out : ndarray, shape (ncell, nt), out
+    """
+    a, b, c, _a1, _a2, _b1, _b2, _c1, _c2 = _abc(g1, g2)
+    for k in range(u.shape[0]):
+        for j in range(t.shape[0]):
+            s = _value(u[k], v[k], cuu[k], cuv[k], cvv[k], pw[k], a, b, c, t[j])
+            for e in range(aptr[k], aptr[k + 1]):
+                s += _value(au[e], av[e], cuu[k], cuv[k], cvv[k], apw[e], a, b, c, t[j])
+            out[k, j] = s
