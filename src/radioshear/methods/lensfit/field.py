@@ -268,7 +268,7 @@ def _fit_samples(field: FieldSamples, src: np.ndarray, method: LensFit, seeds,
     spent = np.zeros(n)
     extra = list(profiles) if profiles else [[] for _ in range(n)]  # field_profiles
     for comps in extra:
-        field.add(comps, [-1.0] * len(comps))
+        restore_profile(field, comps, -1.0)
     order = sweep_order(models)
     for _ in range(n_iter - 1):  # ML sweeps (Gauss-Seidel), until the shapes settle
         moved = 0.0
@@ -294,7 +294,7 @@ def _fit_samples(field: FieldSamples, src: np.ndarray, method: LensFit, seeds,
         restore_profile(field, extra[j])  # its own fit sees all of its data
         fr = _full_fit(field, method, _centre(src[j], models[j], fitted[j]), models[j], sd[j],
                        extras)
-        restore_profile(field, [dataclasses.replace(c, flux_jy=-c.flux_jy) for c in extra[j]])
+        restore_profile(field, extra[j], -1.0)
         spent[j] += time.perf_counter() - t0
         fits.append(dataclasses.replace(fr.result, seconds=float(spent[j])))
     if joint:

@@ -5,8 +5,9 @@ in the population).  For a faint source the mismatch is below the noise.  A brig
 leaves a residual small against its own signal (a 2.8 mJy source of n = 1.2 alone,
 noise-free: χ² ≈ 36 on its facet) but one that a faint neighbour absorbs: on the 1 h test
 track a 40 µJy galaxy 5-7″ from a 3 mJy source of two exponentials (0.2″ + 0.5″) came
-out at 66-84 µJy with peeled seeds and the bright source's exponential alone subtracted,
-and at 38-39 µJy with this expansion (``tests/test_lensfit_field_profiles.py``).  In the
+out at 102-103 µJy with peeled seeds and the bright source's exponential alone
+subtracted, and at 38-39 µJy with this expansion
+(``benchmarks/results/fieldshear/peel_pair.py.txt``).  In the
 3′ field-shear fields of seed 1616 the weak-lensing galaxies within 60″ of a bright
 source had RMSE 1.4-7× isolated (1.13/1.20× beyond); peeled seeds
 (:mod:`~.field_seeds`) and this expansion took the validation skies from 1.40/1.34× to
@@ -119,7 +120,7 @@ def subtract_profile(field, model) -> list:
     return comps
 
 
-def restore_profile(field, comps) -> None:
-    """Add the components of :func:`subtract_profile` back to ``field``'s residual."""
-    if comps:
-        field.add(comps, [1.0] * len(comps))
+def restore_profile(field, comps, sign: float = 1.0) -> None:
+    """Add the components of :func:`subtract_profile` back to ``field``'s residual
+    (``sign=-1``: subtract them again)."""
+    field.add(comps, [sign] * len(comps))
